@@ -26,9 +26,21 @@ class PointNorm(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """Normalise x (..., C) over every leading dimension."""
+        if not torch.is_grad_enabled():
+            return self._forward_inference(x)
         dims = tuple(range(x.dim() - 1))
         var, mean = torch.var_mean(x, dim=dims, keepdim=True, unbiased=False)
         return (x - mean) * torch.rsqrt(var + self.eps) * self.weight + self.bias
+
+    def _forward_inference(self, x: Tensor) -> Tensor:
+        """The same normalisation without autograd: two-pass statistics on a flat view, one fused scale/shift.
+
+        torch.var_mean over leading dimensions is slow on CPU; this computes the same biased variance of the
+        centred values (equal to float32 rounding) and reuses the centred tensor for the output."""
+        flat = x.reshape(-1, x.shape[-1])
+        d = flat - flat.mean(0)
+        scale = torch.rsqrt((d * d).mean(0) + self.eps) * self.weight
+        return d.mul_(scale).add_(self.bias).view(x.shape)
 
 
 def mlp(dims: list[int], last_act: bool = True, norm: bool = False) -> nn.Sequential:
@@ -56,8 +68,10 @@ class GeometricStructureEmbedding(nn.Module):
 
     def forward(self, sp: Tensor, sp_knn: Tensor) -> Tensor:
         """(M,M,hidden) embedding of superpoints sp (M,3) with angle neighbours sp_knn (M,a)."""
+        inference = not torch.is_grad_enabled()
+        embed = self._embed_inference if inference else (lambda x, proj: proj(sinusoid(x, self.embed_dim)))
         diff = sp.unsqueeze(0) - sp.unsqueeze(1)  # [i,j] = p_j - p_i
-        emb = self.proj_d(sinusoid(diff.norm(dim=-1) / self.sigma_d, self.embed_dim))
+        emb = embed(diff.norm(dim=-1) / self.sigma_d, self.proj_d)
         if sp_knn.shape[1] == 0:
             return emb
         ref = sp[sp_knn] - sp.unsqueeze(1)  # (M,a,3) [i,x] = p_x - p_i
@@ -65,8 +79,17 @@ class GeometricStructureEmbedding(nn.Module):
         d = diff.unsqueeze(2)  # (M,M,1,3)
         cross = torch.linalg.cross(r.expand(-1, d.shape[1], -1, -1), d.expand(-1, -1, r.shape[2], -1), dim=-1)
         angle = torch.atan2(cross.norm(dim=-1), (r * d).sum(-1))  # (M,M,a)
-        emb_a = self.proj_a(sinusoid(angle / self.sigma_a, self.embed_dim)).amax(dim=2)
-        return emb + emb_a
+        emb_a = embed(angle / self.sigma_a, self.proj_a).amax(dim=2)
+        return emb.add_(emb_a) if inference else emb + emb_a
+
+    def _embed_inference(self, x: Tensor, proj: nn.Linear) -> Tensor:
+        """proj(sinusoid(x)) without building the interleaved embedding: sin and cos parts times the matching
+        (even / odd) weight columns, accumulated in one output (same sum, float32 rounding)."""
+        k = torch.arange(0, self.embed_dim, 2, device=x.device, dtype=x.dtype)
+        ang = (x.unsqueeze(-1) * torch.exp(-math.log(10000.0) * k / self.embed_dim)).reshape(-1, k.numel())
+        out = torch.addmm(proj.bias, torch.sin(ang), proj.weight[:, 0::2].t())
+        out.addmm_(torch.cos(ang), proj.weight[:, 1::2].t())
+        return out.view(*x.shape, -1)
 
 
 class _Attention(nn.Module):
@@ -92,12 +115,28 @@ class _Attention(nn.Module):
         q, k, v = self._split(self.q(x)), self._split(self.k(y)), self._split(self.v(y))
         scores = q @ k.transpose(1, 2)
         if self.p is not None and emb is not None:
-            p = self.p(emb).view(emb.shape[0], emb.shape[1], self.heads, self.dh).permute(2, 0, 1, 3)
-            scores = scores + torch.einsum("hmd,hmnd->hmn", q, p)
+            if torch.is_grad_enabled():
+                p = self.p(emb).view(emb.shape[0], emb.shape[1], self.heads, self.dh).permute(2, 0, 1, 3)
+                scores = scores + torch.einsum("hmd,hmnd->hmn", q, p)
+            else:
+                scores += self._geometric_scores(q, emb)
         att = torch.softmax(scores / math.sqrt(self.dh), dim=-1)
         o = (att @ v).transpose(0, 1).reshape(x.shape[0], -1)
         x = self.norm1(x + self.out(o))
         return self.norm2(x + self.ffn(x))
+
+
+    def _geometric_scores(self, q: Tensor, emb: Tensor) -> Tensor:
+        """(H,M,N) q_hm . (W_p e_mn + b_p)_h reassociated as (W_p,h^T q_hm) . e_mn + q_hm . b_p,h.
+
+        Same sum as projecting the (M,N,hidden) embedding per layer, at M x N x hidden x heads instead of
+        M x N x hidden^2 multiplications (inference only; float32 rounding differs)."""
+        h, dh = self.heads, self.dh
+        w = self.p.weight.view(h, dh, -1)  # (H,dh,C)
+        qw = torch.bmm(q, w)  # (H,M,C)
+        qb = torch.bmm(q, self.p.bias.view(h, dh, 1))  # (H,M,1)
+        geo = torch.bmm(emb, qw.permute(1, 2, 0))  # (M,N,H) = sum_c e_mnc qw_hmc
+        return geo.permute(2, 0, 1) + qb
 
 
 class GeometricSelfAttention(_Attention):

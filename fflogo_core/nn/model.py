@@ -41,6 +41,12 @@ def masked_max(x: Tensor, mask: Tensor) -> Tensor:
     return torch.where(torch.isfinite(x), x, torch.zeros_like(x))
 
 
+def masked_max_nonneg_(x: Tensor, invalid: Tensor) -> Tensor:
+    """masked_max for x >= 0 (after a ReLU), overwriting x: masked entries set to 0 leave every max unchanged
+    and give the same 0 to rows without neighbours. invalid = ~mask, (N,k,1)."""
+    return x.masked_fill_(invalid, 0.0).amax(dim=1)
+
+
 class LocalEncoder(nn.Module):
     """Two rounds of PPF-conditioned max-pooled aggregation over fine neighbourhoods (plus local shape)."""
 
@@ -55,16 +61,64 @@ class LocalEncoder(nn.Module):
         self.edge2_norm = PointNorm(dim)
         self.fuse2 = mlp([2 * dim, dim], norm=True)
 
+    def _fpfh_input(self, b: Batch) -> list[Tensor]:
+        """[the (N,fpfh_dim) FPFH input] when the network takes one, else []."""
+        if not self.fpfh_dim:
+            return []
+        if b["fpfh"].shape[1] != self.fpfh_dim:
+            raise ValueError(f"network expects {self.fpfh_dim}-d FPFH inputs, got {b['fpfh'].shape[1]}")
+        return [b["fpfh"]]
+
     def forward(self, b: Batch) -> Tensor:
         """(N,dim) local features."""
+        if not torch.is_grad_enabled():
+            return self._forward_inference(b)
         ppf = point_pair_features(b["points"], b["normals"], b["knn"], self.radius)
         parts = [masked_max(self.edge1(ppf), b["knn_mask"]), b["shape"]]
-        if self.fpfh_dim:
-            if b["fpfh"].shape[1] != self.fpfh_dim:
-                raise ValueError(f"network expects {self.fpfh_dim}-d FPFH inputs, got {b['fpfh'].shape[1]}")
-            parts.append(b["fpfh"])
+        parts += self._fpfh_input(b)
         f1 = self.fuse1(torch.cat(parts, dim=-1))
         m = masked_max(torch.relu(self.edge2_norm(self.edge2_f(f1)[b["knn"]] + self.edge2_p(ppf))), b["knn_mask"])
+        return self.fuse2(torch.cat([f1, m], dim=-1))
+
+    def _forward_inference(self, b: Batch) -> Tensor:
+        """forward's arithmetic without autograd (identical up to float32 rounding).
+
+        The two PointNorms that follow a linear map of the (N,k,4) point-pair features get their statistics
+        analytically, in float64, from the PPF moments and the per-point features (instead of a pass over the
+        (N,k,C) activations), and are folded into that linear map; the rest works in place."""
+        knn = b["knn"]
+        n, k = knn.shape
+        ppf = point_pair_features(b["points"], b["normals"], knn, self.radius).view(n * k, -1)
+        p64 = ppf.double()
+        mu_p = p64.mean(0)
+        m2_p = p64.t() @ p64 / (n * k)  # raw second moments of the PPF rows
+        cov_p = m2_p - torch.outer(mu_p, mu_p)
+        invalid = ~b["knn_mask"].unsqueeze(-1)
+        lin1, norm1 = self.edge1[0], self.edge1[1]  # edge1: Linear, PointNorm, ReLU, Linear, PointNorm, ReLU
+        w1 = lin1.weight.double()
+        a1 = norm1.weight.double() * torch.rsqrt(((w1 @ cov_p) * w1).sum(1) + norm1.eps)
+        c1 = norm1.bias.double() - a1 * (w1 @ mu_p)  # a1 * (b1 - mean) + beta, mean = w1 mu_p + b1
+        dt = ppf.dtype
+        h = torch.addmm(c1.to(dt), ppf, (w1 * a1[:, None]).to(dt).t()).relu_()
+        for layer in list(self.edge1)[3:]:
+            h = layer(h)
+        parts = [masked_max_nonneg_(h.view(n, k, -1), invalid), b["shape"]]  # edge1 ends with a ReLU
+        parts += self._fpfh_input(b)
+        f1 = self.fuse1(torch.cat(parts, dim=-1))
+        # z_ij = F_knn(ij) + W_p ppf_ij; its per-channel mean and variance over all (i, j) from per-point sums
+        f = self.edge2_f(f1)
+        f64, wp = f.double(), self.edge2_p.weight.double()
+        flat = knn.reshape(-1)
+        cnt = torch.bincount(flat, minlength=n).to(f64.dtype)  # how often each point is a neighbour
+        s_p = f64.new_zeros(n, p64.shape[1]).index_add_(0, flat, p64)  # its PPF rows, summed
+        mean = (cnt @ f64 + (s_p.sum(0) @ wp.t())) / (n * k)
+        ez2 = (cnt @ (f64 * f64) + 2.0 * (f64 * (s_p @ wp.t())).sum(0)) / (n * k) + ((wp @ m2_p) * wp).sum(1)
+        norm2 = self.edge2_norm
+        a2 = norm2.weight.double() * torch.rsqrt(ez2 - mean * mean + norm2.eps)
+        g = (f64 * a2 + (norm2.bias.double() - mean * a2)).to(dt)
+        e = g[knn]  # (N,k,dim), a fresh tensor
+        e.view(n * k, -1).addmm_(ppf, (wp * a2[:, None]).to(dt).t())
+        m = masked_max_nonneg_(e.relu_(), invalid)
         return self.fuse2(torch.cat([f1, m], dim=-1))
 
 

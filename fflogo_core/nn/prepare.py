@@ -53,15 +53,29 @@ def knn_search(data: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarra
 
 def farthest_point_sampling(points: np.ndarray, spacing: float, max_count: int) -> np.ndarray:
     """FPS started from the point nearest the centroid (so rigid-motion invariant); stops at spacing or max_count."""
+    points = np.asarray(points, dtype=np.float64)
     start = int(np.argmin(np.linalg.norm(points - points.mean(0), axis=1)))
+    cols = [np.ascontiguousarray(points[:, i]) for i in range(points.shape[1])]
+    buf, sq = np.empty(len(points)), np.empty(len(points))
+
+    def dist_to(i: int) -> np.ndarray:
+        """||points - points[i]|| in buf, summed over x, y, z in np.linalg.norm's order (bit-identical)."""
+        for c, col in enumerate(cols):
+            out = buf if c == 0 else sq
+            np.subtract(col, col[i], out=out)
+            np.multiply(out, out, out=out)
+            if c:
+                np.add(buf, sq, out=buf)
+        return np.sqrt(buf, out=buf)
+
     chosen = [start]
-    dist = np.linalg.norm(points - points[start], axis=1)
+    dist = dist_to(start).copy()
     while len(chosen) < max_count:
         nxt = int(np.argmax(dist))
         if dist[nxt] < spacing:
             break
         chosen.append(nxt)
-        dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=1))
+        np.minimum(dist, dist_to(nxt), out=dist)
     return np.asarray(chosen, dtype=np.int64)
 
 
@@ -71,7 +85,7 @@ def local_shape(points: np.ndarray, knn: np.ndarray, mask: np.ndarray) -> np.nda
     w = np.concatenate([np.ones((len(points), 1)), mask.astype(np.float64)], axis=1)
     mu = (nb * w[..., None]).sum(1) / w.sum(1, keepdims=True)
     c = (nb - mu[:, None]) * np.sqrt(w)[..., None]
-    cov = np.einsum("nki,nkj->nij", c, c) / w.sum(1)[:, None, None]
+    cov = np.matmul(c.transpose(0, 2, 1), c) / w.sum(1)[:, None, None]
     ev = np.linalg.eigvalsh(cov)  # ascending
     l1, l2, l3 = ev[:, 0], ev[:, 1], np.maximum(ev[:, 2], 1e-12)
     return np.stack([(l3 - l2) / l3, (l2 - l1) / l3, np.maximum(l1, 0.0) / l3], axis=1)

@@ -1,0 +1,62 @@
+"""The no-autograd inference path of the FF network computes the training path's features (float rounding only)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fflogo_core.nn.config import ModelConfig, PrepareConfig
+from fflogo_core.nn.model import FFNet
+from fflogo_core.nn.prepare import farthest_point_sampling, prepare_cloud
+from fflogo_core.nn.synthetic import SyntheticConfig, synthetic_pair
+from fflogo_core.nn.weights import load_model
+from fflogo_core.sampling import isopycnic_sample
+
+PREP = PrepareConfig(voxel_size=0.1)
+
+
+@pytest.fixture(scope="module")
+def clouds():
+    """A small synthetic pair, sampled at 0.1 m."""
+    raw = synthetic_pair(7, SyntheticConfig(density=150.0))
+    return [isopycnic_sample(c, PREP.voxel_size) for c in (raw.source, raw.target)]
+
+
+def _both_paths(net: FFNet, batches):
+    """Outputs of the autograd (training) path and of the inference path."""
+    with torch.enable_grad():
+        ref = net(*batches)
+    with torch.inference_mode():
+        fast = net(*batches)
+    names = ("fine_src", "fine_tgt", "sp_src", "sp_tgt")
+    return [(getattr(ref, k).detach().numpy(), getattr(fast, k).numpy()) for k in names]
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-10), (torch.float32, 1e-5)])
+@pytest.mark.parametrize("model", ["shipped", "ppf_only"])
+def test_inference_path_matches_training_path(clouds, dtype, tol, model):
+    torch.manual_seed(0)
+    if model == "shipped":
+        net = load_model()
+        prep = net.prep
+    else:
+        net, prep = FFNet(ModelConfig(fpfh_dim=0), PREP).eval(), PREP
+    net = net.to(dtype)
+    batches = [prepare_cloud(c.points, c.normals, prep).tensors(dtype=dtype) for c in clouds]
+    for ref, fast in _both_paths(net, batches):
+        assert ref.shape == fast.shape
+        assert np.abs(ref - fast).max() <= tol
+
+
+def test_farthest_point_sampling_matches_plain_loop():
+    pts = np.random.default_rng(3).uniform(-4.0, 4.0, (3000, 3))
+    start = int(np.argmin(np.linalg.norm(pts - pts.mean(0), axis=1)))
+    chosen, dist = [start], np.linalg.norm(pts - pts[start], axis=1)
+    while len(chosen) < 200:
+        nxt = int(np.argmax(dist))
+        if dist[nxt] < 0.6:
+            break
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(pts - pts[nxt], axis=1))
+    assert farthest_point_sampling(pts, 0.6, 200).tolist() == chosen
+    assert farthest_point_sampling(pts, 1.5, 200).tolist() == chosen[: len(farthest_point_sampling(pts, 1.5, 200))]
