@@ -137,7 +137,8 @@ fflogo_localizer:
       divergence_check: true  # RegistrationConfig.divergence_check (see its comment in fflogo_core)
       divergence_max_translation: 0.25  # RegistrationConfig.divergence_max_translation (see its comment in fflogo_core)
       divergence_max_rotation_deg: 10.0  # RegistrationConfig.divergence_max_rotation_deg (see its comment in fflogo_core)
-      logo_polish: false  # RegistrationConfig.logo_polish (see its comment in fflogo_core)
+      logo_select: true  # RegistrationConfig.logo_select (see its comment in fflogo_core)
+      logo_polish: true  # RegistrationConfig.logo_polish (see its comment in fflogo_core)
       logo_fallback: "go"  # RegistrationConfig.logo_fallback (see its comment in fflogo_core)
       weights_path: ""  # weights of the learned backend ('' = None)
       device: "cpu"  # torch device of the learned backend

@@ -92,7 +92,8 @@ class RegistrationConfig:
     divergence_check: bool = True
     divergence_max_translation: float = 0.25  # key point moved farther from its T_c position -> diverged
     divergence_max_rotation_deg: float = 10.0
-    logo_polish: bool = False  # beyond the paper: one GO pass from the fused T_f (local basin, then global accuracy)
+    logo_select: bool = True  # beyond the paper: T_f and each converged patch's T_key,n compete on global fitness on L^
+    logo_polish: bool = True  # beyond the paper: one GO pass from LOGO's pose (local basin, then global accuracy)
     logo_fallback: FallbackKind = "go"  # fewer than 3 usable patches -> GO, or keep T_c
     weights_path: str | None = None
     device: str = "cpu"

@@ -23,7 +23,7 @@ from .features import FeatureBackend, make_backend
 from .features.base import Cloud
 from .geometry import ArrayLike, to_o3d
 from .matching import mutual_topk
-from .refine import RefineResult, refine
+from .refine import RefineResult, fitness_of, refine
 from .sampling import coarser, filter_source, sample_for
 
 log = logging.getLogger(__name__)
@@ -80,12 +80,6 @@ def feature_coupled_target(target: Cloud, inlier_points: np.ndarray, config: Reg
     return Cloud(points=target.points[keep], normals=target.normals[keep])
 
 
-def evaluate(source: Cloud, target: Cloud, T: np.ndarray, distance: float) -> tuple[float, float]:
-    """(fitness, inlier RMSE) of T: share of source points with a target point within distance, and their RMSE."""
-    res = o3d.pipelines.registration.evaluate_registration(to_o3d(source.points), to_o3d(target.points), distance, T)
-    return float(res.fitness), float(res.inlier_rmse)
-
-
 def register(
     source: ArrayLike | Cloud,
     target: ArrayLike | Cloud,
@@ -122,7 +116,7 @@ def register(
     L_tilde = feature_coupled_target(L, dst_m[coarse.inliers], cfg)
     timings["coupling"] = time.perf_counter() - t
     t = time.perf_counter()
-    refined = refine(K, L_tilde, coarse.transformation, cfg)
+    refined = refine(K, L_tilde, coarse.transformation, cfg, score_target=L)
     timings["refine"] = time.perf_counter() - t
     result = _result(K, L, refined, coarse.transformation, len(corr), cfg, timings, t_all)
     result.num_inliers = coarse.num_inliers
@@ -178,7 +172,7 @@ def _result(
 ) -> RegistrationResult:
     """Assemble a RegistrationResult with fitness / RMSE of T_f against all of L^."""
     t = time.perf_counter()
-    fitness, rmse = evaluate(K, L, refined.transformation, cfg.fitness_distance_factor * cfg.voxel_size)
+    fitness, rmse = fitness_of(K, L, refined.transformation, cfg.fitness_distance_factor * cfg.voxel_size)
     timings["evaluate"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all
     return RegistrationResult(

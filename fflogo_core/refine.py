@@ -166,8 +166,29 @@ def refine_patch(
     return PatchResult(keypoint, len(pts), n_match, res.fitness, res.inlier_rmse, ratio, res.transformation, status, weight)
 
 
-def refine_logo(source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig") -> RefineResult:  # noqa: F821
-    """LOGO: n FPS key regions of K^, point-to-plane ICP of each against L~ from T_init, fusion of the key points."""
+def fitness_of(source: Cloud, target: Cloud, T: np.ndarray, distance: float) -> tuple[float, float]:
+    """(fitness, inlier RMSE) of T: share of source points with a target point within distance, and their RMSE."""
+    res = o3d.pipelines.registration.evaluate_registration(to_o3d(source.points), to_o3d(target.points), distance, T)
+    return float(res.fitness), float(res.inlier_rmse)
+
+
+def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray], distance: float) -> tuple[int, list[float]]:
+    """Index of the candidate with the highest global fitness of source against target (first on ties), and all scores."""
+    if not candidates:
+        raise ValueError("hypothesis selection needs at least one candidate")
+    scores = [fitness_of(source, target, T, distance)[0] for T in candidates]
+    return int(np.argmax(scores)), scores
+
+
+def refine_logo(
+    source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig",  # noqa: F821
+    score_target: Cloud | None = None,
+) -> RefineResult:
+    """LOGO: n FPS key regions of K^, point-to-plane ICP of each against L~ from T_init, fusion of the key points.
+
+    With config.logo_select the fused T_f competes with every converged patch's own T_key,n (local hypotheses) on
+    global fitness against score_target (L^; default target) and the best one wins; logo_polish adds a GO pass.
+    """
     regions = key_regions(source.points, config.num_keypoints, config.patch_radius_factor)
     tgt_pcd = to_o3d(target.points, target.normals)
     patches = [
@@ -176,24 +197,44 @@ def refine_logo(source: Cloud, target: Cloud, T_init: np.ndarray, config: "Regis
     ]
     usable = [p for p in patches if p.weight > 0.0]
     log.debug("LOGO patches: %s", [p.status for p in patches])
+    candidates: list[np.ndarray] = []
+    labels: list[str] = []
     if len(usable) >= 3:
-        T = fuse_local_transforms(
+        candidates.append(fuse_local_transforms(
             np.array([p.keypoint for p in usable]), np.array([p.transformation for p in usable]), np.array([p.weight for p in usable])
-        )
-        if config.logo_polish:
-            return RefineResult(refine_go(source, target, T, config).transformation, "logo+go", patches)
-        return RefineResult(T, "logo", patches)
-    log.info("LOGO: only %d usable patches of %d; falling back to %s", len(usable), len(patches), config.logo_fallback)
-    if config.logo_fallback == "go":
-        res = refine_go(source, target, T_init, config)
-        return RefineResult(res.transformation, "logo->go", patches)
-    return RefineResult(np.asarray(T_init, dtype=np.float64).copy(), "logo->coarse", patches)
+        ))
+        labels.append("logo")
+    if config.logo_select:
+        local = [p.transformation for p in patches if p.status in _HYPOTHESIS_STATUSES]
+        candidates += local
+        labels += ["logo:patch"] * len(local)
+    if not candidates:
+        log.info("LOGO: only %d usable patches of %d; falling back to %s", len(usable), len(patches), config.logo_fallback)
+        if config.logo_fallback == "go":
+            return RefineResult(refine_go(source, target, T_init, config).transformation, "logo->go", patches)
+        return RefineResult(np.asarray(T_init, dtype=np.float64).copy(), "logo->coarse", patches)
+    best = 0
+    if len(candidates) > 1:
+        distance = config.fitness_distance_factor * config.voxel_size
+        best, scores = select_hypothesis(source, score_target or target, candidates, distance)
+        log.debug("LOGO hypotheses: %s -> %s", np.round(scores, 3).tolist(), labels[best])
+    T, method = candidates[best], labels[best]
+    if config.logo_polish:
+        return RefineResult(refine_go(source, target, T, config).transformation, method + "+go", patches)
+    return RefineResult(T, method, patches)
 
 
-def refine(source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig") -> RefineResult:  # noqa: F821
-    """Refine T_init with config.refine: logo, go, or none (returns T_init)."""
+# patch outcomes whose own transform is a local hypothesis for logo_select (the patch converged; it may have moved far)
+_HYPOTHESIS_STATUSES = ("ok", "diverged")
+
+
+def refine(
+    source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig",  # noqa: F821
+    score_target: Cloud | None = None,
+) -> RefineResult:
+    """Refine T_init with config.refine: logo, go, or none (returns T_init); score_target is LOGO's selection set."""
     if config.refine == "logo":
-        return refine_logo(source, target, T_init, config)
+        return refine_logo(source, target, T_init, config, score_target)
     if config.refine == "go":
         return refine_go(source, target, T_init, config)
     if config.refine == "none":

@@ -70,3 +70,14 @@ def test_resolve_groups_and_unknown() -> None:
     assert all(m.group == "ours" for m in resolve(["ours"]))
     with pytest.raises(ValueError, match="unknown method"):
         resolve(["nope"])
+
+
+def test_logo_ablation_methods_switch_off_one_choice_each() -> None:
+    """The optional LOGO ablation runs register() with logo_select / logo_polish off; default FF+LOGO has both on."""
+    methods = {m.name: m for m in resolve(["fflogo-fpfh", "fflogo-fpfh-paperlogo", "fflogo-fpfh-noselect",
+                                           "fflogo-fpfh-nopolish"])}
+    assert dict(methods["fflogo-fpfh"].run.overrides) == {}
+    assert dict(methods["fflogo-fpfh-paperlogo"].run.overrides) == {"logo_select": False, "logo_polish": False}
+    assert dict(methods["fflogo-fpfh-noselect"].run.overrides) == {"logo_select": False}
+    assert dict(methods["fflogo-fpfh-nopolish"].run.overrides) == {"logo_polish": False}
+    assert not any(m.name.startswith("fflogo-fpfh-") for m in resolve(["default"]))

@@ -11,7 +11,7 @@ from fflogo_core.fusion import fuse_local_transforms
 from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
 from fflogo_core.keyregions import farthest_point_sampling, key_regions
 from fflogo_core.matching import gaussian_correlation, mutual_topk, normalize_features
-from fflogo_core.refine import point_to_plane_eig_ratio, refine_logo
+from fflogo_core.refine import point_to_plane_eig_ratio, refine_logo, select_hypothesis
 from fflogo_core.sampling import isopycnic_sample
 from scipy.spatial.transform import Rotation
 from test_reg_helpers import sample_surface, scene_mesh
@@ -120,9 +120,9 @@ def test_batched_kabsch_and_lgr_recover_motion_with_outliers() -> None:
 
 
 def test_logo_recovers_known_perturbation(scene_clouds) -> None:
-    """LOGO from T_c = truth perturbed by 5 cm / 4 deg returns to the truth (identity) within 0.5 deg / 1 cm."""
+    """The paper's LOGO from T_c = truth perturbed by 5 cm / 4 deg returns to the truth within 0.5 deg / 1 cm."""
     K, L = scene_clouds
-    cfg = RegistrationConfig(refine="logo", target_set="all")
+    cfg = RegistrationConfig(refine="logo", target_set="all", logo_select=False, logo_polish=False)
     T_c = make_transform(Rotation.from_rotvec(np.radians(4.0) * np.array([0.3, -0.5, 0.81])).as_matrix(), [0.04, -0.03, 0.0])
     res = refine_logo(K, L, T_c, cfg)
     re, te = registration_errors(res.transformation, np.eye(4))
@@ -148,7 +148,7 @@ def test_single_plane_patch_is_degenerate_and_handled() -> None:
     assert go.method == "logo->go" and {p.status for p in go.patches} == {"degenerate"}
     kept = refine_logo(K, L, T_c, RegistrationConfig(logo_fallback="coarse"))
     assert kept.method == "logo->coarse" and np.allclose(kept.transformation, T_c)
-    off = refine_logo(K, L, T_c, RegistrationConfig(degeneracy_check=False))
+    off = refine_logo(K, L, T_c, RegistrationConfig(degeneracy_check=False, logo_select=False, logo_polish=False))
     assert off.method == "logo"
 
 
@@ -158,7 +158,7 @@ def test_diverging_and_small_patches_are_rejected(scene_clouds) -> None:
     T_c = make_transform(np.eye(3), [0.06, 0.0, 0.0])
     res = refine_logo(K, L, T_c, RegistrationConfig(target_set="all", divergence_max_translation=0.01))
     assert any(p.status == "diverged" for p in res.patches)
-    few = refine_logo(K, L, T_c, RegistrationConfig(min_patch_points=10**6, logo_fallback="coarse"))
+    few = refine_logo(K, L, T_c, RegistrationConfig(min_patch_points=10**6, logo_fallback="coarse", logo_polish=False))
     assert {p.status for p in few.patches} == {"few_points"} and few.method == "logo->coarse"
 
 
@@ -166,7 +166,32 @@ def test_logo_polish_runs_go_from_the_fused_pose(scene_clouds) -> None:
     """logo_polish: the fused T_f is refined once more by GO; the result stays at the truth."""
     K, L = scene_clouds
     T_c = make_transform(Rotation.from_rotvec(np.radians(4.0) * np.array([0.3, -0.5, 0.81])).as_matrix(), [0.04, -0.03, 0.0])
-    res = refine_logo(K, L, T_c, RegistrationConfig(refine="logo", target_set="all", logo_polish=True))
+    res = refine_logo(K, L, T_c, RegistrationConfig(refine="logo", target_set="all", logo_select=False, logo_polish=True))
     assert res.method == "logo+go", [p.status for p in res.patches]
     re, te = registration_errors(res.transformation, np.eye(4))
+    assert re < 0.5 and te < 0.01, (re, te)
+
+
+def test_select_hypothesis_prefers_the_best_global_fit(scene_clouds) -> None:
+    """Of three candidate poses, the global-fitness selection picks the true one (identity), not the perturbed ones."""
+    K, L = scene_clouds
+    off_t = make_transform(np.eye(3), [0.2, 0.0, 0.0])
+    off_r = make_transform(Rotation.from_euler("z", 5.0, degrees=True).as_matrix(), [0.0, 0.0, 0.0])
+    best, scores = select_hypothesis(K, L, [off_t, np.eye(4), off_r], 0.075)
+    assert best == 1 and scores[1] > max(scores[0], scores[2]) + 0.1, scores
+    with pytest.raises(ValueError):
+        select_hypothesis(K, L, [], 0.075)
+
+
+def test_logo_select_lets_a_patch_hypothesis_beat_a_stuck_fusion(scene_clouds) -> None:
+    """Every patch converges 6 cm from T_c and is held out of the fusion (tight divergence bound): the paper's LOGO
+    keeps T_c, while logo_select picks a patch's own transform, which lies at the truth."""
+    K, L = scene_clouds
+    T_c = make_transform(np.eye(3), [0.06, 0.0, 0.0])
+    base = dict(target_set="all", divergence_max_translation=0.01, logo_polish=False, logo_fallback="coarse")
+    paper = refine_logo(K, L, T_c, RegistrationConfig(logo_select=False, **base))
+    assert paper.method == "logo->coarse" and np.allclose(paper.transformation, T_c)
+    sel = refine_logo(K, L, T_c, RegistrationConfig(logo_select=True, **base))
+    re, te = registration_errors(sel.transformation, np.eye(4))
+    assert sel.method == "logo:patch" and {p.status for p in sel.patches} == {"diverged"}
     assert re < 0.5 and te < 0.01, (re, te)

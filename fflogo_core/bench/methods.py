@@ -135,15 +135,23 @@ def _front_end_ablation() -> list[Method]:
             for prefix in ("ff", "fflogo")]
 
 
-def _polish_ablation() -> list[Method]:
-    """Optional FF+LOGO (fpfh) with a GO pass after the fusion (RegistrationConfig.logo_polish)."""
-    return [Method("fflogo-fpfh-polish", "FF+LOGO (fpfh, + GO polish)", True,
-                   OursRunner("fpfh", "logo", (("logo_polish", True),)), "ours", optional=True)]
+# LOGO beyond the paper (RegistrationConfig.logo_select / logo_polish), switched off one at a time for the ablation
+LOGO_ABLATION: dict[str, tuple[str, tuple[tuple[str, Any], ...]]] = {
+    "paperlogo": ("paper LOGO: fusion only", (("logo_select", False), ("logo_polish", False))),
+    "noselect": ("no hypothesis selection", (("logo_select", False),)),
+    "nopolish": ("no GO polish", (("logo_polish", False),)),
+}
+
+
+def _logo_ablation() -> list[Method]:
+    """Optional FF+LOGO (fpfh) variants with one beyond-the-paper LOGO choice off (or both: the paper's LOGO)."""
+    return [Method(f"fflogo-fpfh-{key}", f"FF+LOGO (fpfh, {label})", True, OursRunner("fpfh", "logo", over), "ours",
+                   optional=True) for key, (label, over) in LOGO_ABLATION.items()]
 
 
 def all_methods(weights_path: str | None = None) -> dict[str, Method]:
     """Every method available now, by name, in table order (weights_path: learned-backend weights to use)."""
-    ours = _our_methods(feature_backends(weights_path), weights_path) + _front_end_ablation() + _polish_ablation()
+    ours = _our_methods(feature_backends(weights_path), weights_path) + _front_end_ablation() + _logo_ablation()
     return {m.name: m for m in _peer_methods() + ours}
 
 
