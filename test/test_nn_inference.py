@@ -60,3 +60,29 @@ def test_farthest_point_sampling_matches_plain_loop():
         dist = np.minimum(dist, np.linalg.norm(pts - pts[nxt], axis=1))
     assert farthest_point_sampling(pts, 0.6, 200).tolist() == chosen
     assert farthest_point_sampling(pts, 1.5, 200).tolist() == chosen[: len(farthest_point_sampling(pts, 1.5, 200))]
+
+
+def _plane_cloud(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A dense floor and wall (exactly flat, exactly axis-aligned normals: degenerate pair features) plus a noisy blob.
+
+    In-plane positions are random: on a perfect grid, distance ties at the max_nn-th neighbour are broken
+    differently by Open3D's FLANN and nanoflann searches."""
+    floor = np.c_[rng.uniform(0.0, 2.0, (4000, 2)), np.zeros(4000)]
+    wall = rng.uniform(0.0, 2.0, (3000, 3)) * [1.0, 0.0, 1.0]
+    blob = rng.normal([1.0, 1.0, 0.5], 0.2, (400, 3))
+    bn = rng.normal(size=(400, 3))
+    normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (len(floor), 1)), np.tile([0.0, -1.0, 0.0], (len(wall), 1)),
+                              bn / np.linalg.norm(bn, axis=1, keepdims=True)])
+    return np.concatenate([floor, wall, blob]), normals
+
+
+@pytest.mark.parametrize("radius", [0.1, 0.25])
+def test_fast_fpfh_equals_open3d(clouds, radius):
+    from fflogo_core.features.fast_fpfh import fpfh
+    from fflogo_core.features.fpfh import compute_fpfh
+    from fflogo_core.features.base import Cloud
+
+    cases = [(c.points, c.normals) for c in clouds] + [_plane_cloud(np.random.default_rng(0))]
+    for pts, nrm in cases:
+        ref = compute_fpfh(Cloud(pts, nrm), radius, 100)
+        assert np.abs(fpfh(pts, nrm, radius, 100) - ref).max() <= 1e-9

@@ -115,11 +115,13 @@ def prepare_cloud(points: np.ndarray, normals: np.ndarray, cfg: PrepareConfig | 
 
 
 def point_fpfh(points: np.ndarray, normals: np.ndarray, cfg: PrepareConfig) -> np.ndarray:
-    """FPFH of the FPFH backend (same radius / max_nn), scaled by 1/100."""
-    from ..features.base import Cloud
-    from ..features.fpfh import compute_fpfh
+    """FPFH of the FPFH backend (same radius / max_nn), scaled by 1/100.
 
-    return compute_fpfh(Cloud(points, normals), cfg.fpfh_radius_factor * cfg.voxel_size, cfg.fpfh_max_nn) / 100.0
+    Computed by `features.fast_fpfh.fpfh`, equal to Open3D's compute_fpfh_feature (which made the training cache)
+    to float64 rounding and several times faster on the sparse neighbourhoods of the pipeline's clouds."""
+    from ..features.fast_fpfh import fpfh
+
+    return fpfh(points, normals, cfg.fpfh_radius_factor * cfg.voxel_size, cfg.fpfh_max_nn) / 100.0
 
 
 def prepared_from_dict(data: dict[str, np.ndarray], prefix: str = "") -> PreparedCloud:
