@@ -1,4 +1,4 @@
-"""Vectorised FPFH equal to Open3D's legacy `compute_fpfh_feature` (hybrid radius / max_nn search), 2-3x faster.
+"""Vectorised FPFH equal to Open3D's legacy `compute_fpfh_feature` (hybrid radius / max_nn search), and faster.
 
 Open3D computes, per point, two FLANN hybrid searches and the pair features one neighbour at a time. Here the
 neighbourhoods come from one Open3D core (nanoflann) hybrid search; points whose neighbourhood is capped at max_nn

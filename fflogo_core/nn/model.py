@@ -41,10 +41,10 @@ def masked_max(x: Tensor, mask: Tensor) -> Tensor:
     return torch.where(torch.isfinite(x), x, torch.zeros_like(x))
 
 
-def masked_max_nonneg_(x: Tensor, invalid: Tensor) -> Tensor:
-    """masked_max for x >= 0 (after a ReLU), overwriting x: masked entries set to 0 leave every max unchanged
-    and give the same 0 to rows without neighbours. invalid = ~mask, (N,k,1)."""
-    return x.masked_fill_(invalid, 0.0).amax(dim=1)
+def masked_max_nonneg_(x: Tensor, keep: Tensor) -> Tensor:
+    """masked_max for finite x >= 0 (after a ReLU), overwriting x: masked entries multiplied to 0 leave every max
+    unchanged and give the same 0 to rows without neighbours. keep = mask as x's dtype, (N,k,1)."""
+    return x.mul_(keep).amax(dim=1)
 
 
 class LocalEncoder(nn.Module):
@@ -93,7 +93,7 @@ class LocalEncoder(nn.Module):
         mu_p = p64.mean(0)
         m2_p = p64.t() @ p64 / (n * k)  # raw second moments of the PPF rows
         cov_p = m2_p - torch.outer(mu_p, mu_p)
-        invalid = ~b["knn_mask"].unsqueeze(-1)
+        keep = b["knn_mask"].unsqueeze(-1).to(ppf.dtype)
         lin1, norm1 = self.edge1[0], self.edge1[1]  # edge1: Linear, PointNorm, ReLU, Linear, PointNorm, ReLU
         w1 = lin1.weight.double()
         a1 = norm1.weight.double() * torch.rsqrt(((w1 @ cov_p) * w1).sum(1) + norm1.eps)
@@ -102,7 +102,7 @@ class LocalEncoder(nn.Module):
         h = torch.addmm(c1.to(dt), ppf, (w1 * a1[:, None]).to(dt).t()).relu_()
         for layer in list(self.edge1)[3:]:
             h = layer(h)
-        parts = [masked_max_nonneg_(h.view(n, k, -1), invalid), b["shape"]]  # edge1 ends with a ReLU
+        parts = [masked_max_nonneg_(h.view(n, k, -1), keep), b["shape"]]  # edge1 ends with a ReLU
         parts += self._fpfh_input(b)
         f1 = self.fuse1(torch.cat(parts, dim=-1))
         # z_ij = F_knn(ij) + W_p ppf_ij; its per-channel mean and variance over all (i, j) from per-point sums
@@ -118,7 +118,7 @@ class LocalEncoder(nn.Module):
         g = (f64 * a2 + (norm2.bias.double() - mean * a2)).to(dt)
         e = g[knn]  # (N,k,dim), a fresh tensor
         e.view(n * k, -1).addmm_(ppf, (wp * a2[:, None]).to(dt).t())
-        m = masked_max_nonneg_(e.relu_(), invalid)
+        m = masked_max_nonneg_(e.relu_(), keep)
         return self.fuse2(torch.cat([f1, m], dim=-1))
 
 
