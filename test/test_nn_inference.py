@@ -48,6 +48,19 @@ def test_inference_path_matches_training_path(clouds, dtype, tol, model):
         assert np.abs(ref - fast).max() <= tol
 
 
+def test_inference_path_chunking(clouds, monkeypatch):
+    """Many small chunks (and a remainder) give the same features as one chunk per cloud."""
+    import fflogo_core.nn.model as model
+
+    net = load_model()
+    batches = [prepare_cloud(c.points, c.normals, net.prep).tensors() for c in clouds]
+    with torch.inference_mode():
+        whole = net(*batches).fine_tgt.numpy()
+        monkeypatch.setattr(model, "_CHUNK_ROWS", 16 * 37)
+        chunked = net(*batches).fine_tgt.numpy()
+    assert np.abs(whole - chunked).max() <= 1e-5
+
+
 def test_farthest_point_sampling_matches_plain_loop():
     pts = np.random.default_rng(3).uniform(-4.0, 4.0, (3000, 3))
     start = int(np.argmin(np.linalg.norm(pts - pts.mean(0), axis=1)))

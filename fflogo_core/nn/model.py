@@ -81,30 +81,43 @@ class LocalEncoder(nn.Module):
         return self.fuse2(torch.cat([f1, m], dim=-1))
 
     def _forward_inference(self, b: Batch) -> Tensor:
-        """forward's arithmetic without autograd (identical up to float32 rounding).
+        """forward's arithmetic without autograd (identical up to float rounding), in chunks of neighbour rows.
 
-        The two PointNorms that follow a linear map of the (N,k,4) point-pair features get their statistics
-        analytically, in float64, from the PPF moments and the per-point features (instead of a pass over the
-        (N,k,C) activations), and are folded into that linear map; the rest works in place."""
-        knn = b["knn"]
+        Every PointNorm over the (N,k,C) neighbour activations is folded into the linear map before it: the one
+        after the first PPF layer and the one of the second round get their statistics analytically (float64) from
+        the PPF moments and per-point sums; the one after edge1's second layer from a first pass over the chunks
+        (chunk means and squared deviations merged in float64). The (N,k,C) tensors then exist one chunk of
+        _CHUNK_ROWS rows at a time, in cache, instead of as several fresh tensors of hundreds of MB."""
+        knn, keep_all = b["knn"], b["knn_mask"]
         n, k = knn.shape
         ppf = point_pair_features(b["points"], b["normals"], knn, self.radius).view(n * k, -1)
+        dt = ppf.dtype
         p64 = ppf.double()
         mu_p = p64.mean(0)
         m2_p = p64.t() @ p64 / (n * k)  # raw second moments of the PPF rows
-        cov_p = m2_p - torch.outer(mu_p, mu_p)
-        keep = b["knn_mask"].unsqueeze(-1).to(ppf.dtype)
-        lin1, norm1 = self.edge1[0], self.edge1[1]  # edge1: Linear, PointNorm, ReLU, Linear, PointNorm, ReLU
-        w1 = lin1.weight.double()
-        a1 = norm1.weight.double() * torch.rsqrt(((w1 @ cov_p) * w1).sum(1) + norm1.eps)
-        c1 = norm1.bias.double() - a1 * (w1 @ mu_p)  # a1 * (b1 - mean) + beta, mean = w1 mu_p + b1
-        dt = ppf.dtype
-        h = torch.addmm(c1.to(dt), ppf, (w1 * a1[:, None]).to(dt).t()).relu_()
-        for layer in list(self.edge1)[3:]:
-            h = layer(h)
-        parts = [masked_max_nonneg_(h.view(n, k, -1), keep), b["shape"]]  # edge1 ends with a ReLU
-        parts += self._fpfh_input(b)
-        f1 = self.fuse1(torch.cat(parts, dim=-1))
+        lin1, norm1, _, lin2, norm2 = list(self.edge1)[:5]  # edge1: Linear, PointNorm, ReLU, Linear, PointNorm, ReLU
+        w1, c1 = _fold_norm(lin1.weight.double(), mu_p, m2_p - torch.outer(mu_p, mu_p), norm1)
+        w1, c1 = w1.to(dt), c1.to(dt)
+        step = max(1, _CHUNK_ROWS // k)
+        chunks = [(lo, min(n, lo + step)) for lo in range(0, n, step)]
+        rows = step * k  # buffers reused by every chunk (fresh large tensors cost page faults)
+        hbuf, ybuf, tbuf = (ppf.new_empty(rows, lin2.out_features) for _ in range(3))
+
+        def layer1(lo: int, hi: int) -> Tensor:
+            return torch.addmm(c1, ppf[lo * k : hi * k], w1.t(), out=hbuf[: (hi - lo) * k]).relu_()
+
+        stats = _RunningMoments()
+        for lo, hi in chunks:
+            r = (hi - lo) * k
+            stats.add(torch.addmm(lin2.bias, layer1(lo, hi), lin2.weight.t(), out=ybuf[:r]), tbuf[:r])
+        a2 = norm2.weight.double() * torch.rsqrt(stats.var() + norm2.eps)
+        w2 = (a2[:, None] * lin2.weight.double()).to(dt)
+        c2 = (norm2.bias.double() + a2 * (lin2.bias.double() - stats.mean)).to(dt)  # a2 (h W2^T + b2 - mean) + beta
+        h_max = ppf.new_empty(n, lin2.out_features)  # edge1's masked max, edge1 ending in a ReLU
+        for lo, hi in chunks:
+            y = torch.addmm(c2, layer1(lo, hi), w2.t(), out=ybuf[: (hi - lo) * k]).relu_()
+            h_max[lo:hi] = masked_max_nonneg_(y.view(hi - lo, k, -1), keep_all[lo:hi].unsqueeze(-1).to(dt))
+        f1 = self.fuse1(torch.cat([h_max, b["shape"], *self._fpfh_input(b)], dim=-1))
         # z_ij = F_knn(ij) + W_p ppf_ij; its per-channel mean and variance over all (i, j) from per-point sums
         f = self.edge2_f(f1)
         f64, wp = f.double(), self.edge2_p.weight.double()
@@ -113,13 +126,53 @@ class LocalEncoder(nn.Module):
         s_p = f64.new_zeros(n, p64.shape[1]).index_add_(0, flat, p64)  # its PPF rows, summed
         mean = (cnt @ f64 + (s_p.sum(0) @ wp.t())) / (n * k)
         ez2 = (cnt @ (f64 * f64) + 2.0 * (f64 * (s_p @ wp.t())).sum(0)) / (n * k) + ((wp @ m2_p) * wp).sum(1)
-        norm2 = self.edge2_norm
-        a2 = norm2.weight.double() * torch.rsqrt(ez2 - mean * mean + norm2.eps)
-        g = (f64 * a2 + (norm2.bias.double() - mean * a2)).to(dt)
-        e = g[knn]  # (N,k,dim), a fresh tensor
-        e.view(n * k, -1).addmm_(ppf, (wp * a2[:, None]).to(dt).t())
-        m = masked_max_nonneg_(e.relu_(), keep)
+        norm = self.edge2_norm
+        a = norm.weight.double() * torch.rsqrt(ez2 - mean * mean + norm.eps)
+        g = (f64 * a + (norm.bias.double() - mean * a)).to(dt)  # the normalisation folded into F
+        wpf = (wp * a[:, None]).to(dt).t()
+        m, ebuf = f.new_empty(n, f.shape[1]), f.new_empty(rows, f.shape[1])
+        for lo, hi in chunks:
+            e = torch.index_select(g, 0, flat[lo * k : hi * k], out=ebuf[: (hi - lo) * k])
+            e.addmm_(ppf[lo * k : hi * k], wpf).relu_()
+            m[lo:hi] = masked_max_nonneg_(e.view(hi - lo, k, -1), keep_all[lo:hi].unsqueeze(-1).to(dt))
         return self.fuse2(torch.cat([f1, m], dim=-1))
+
+
+_CHUNK_ROWS = 1 << 15  # point-neighbour rows per chunk of LocalEncoder's inference path
+
+
+def _fold_norm(w: Tensor, mu: Tensor, cov: Tensor, norm: nn.Module) -> tuple[Tensor, Tensor]:
+    """(W', c) with norm(x W^T + b) = x W'^T + c over inputs x of mean mu and covariance cov (float64; b cancels)."""
+    a = norm.weight.double() * torch.rsqrt(((w @ cov) * w).sum(1) + norm.eps)
+    return a[:, None] * w, norm.bias.double() - a * (w @ mu)
+
+
+class _RunningMoments:
+    """Per-channel mean and biased variance of rows added chunk by chunk (Chan et al.'s merge, float64)."""
+
+    def __init__(self) -> None:
+        self.count, self.mean, self.m2 = 0, None, None
+
+    def add(self, y: Tensor, work: Tensor) -> None:
+        """Merge the rows of y (R,C); work is scratch space of y's shape."""
+        r = y.shape[0]
+        if r == 0:
+            return
+        mb = y.sum(0).double() / r  # torch's CPU sum is a cascade sum: float32 rounding ~1e-7 (sum(dtype=) copies)
+        mt = mb.to(y.dtype)
+        m2b = torch.sub(y, mt, out=work).square_().sum(0).double() - r * (mb - mt.double()).square()
+        if self.mean is None:
+            self.count, self.mean, self.m2 = r, mb, m2b
+            return
+        tot = self.count + r
+        delta = mb - self.mean
+        self.mean = self.mean + delta * (r / tot)
+        self.m2 = self.m2 + m2b + delta.square() * (self.count * r / tot)
+        self.count = tot
+
+    def var(self) -> Tensor:
+        """Biased variance over every row added."""
+        return self.m2 / self.count
 
 
 def pool_superpoints(feats: Tensor, assign: Tensor, count: int) -> Tensor:
