@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import math
+from functools import partial
+from typing import Callable
 
 import torch
 from torch import Tensor, nn
@@ -68,28 +70,53 @@ class GeometricStructureEmbedding(nn.Module):
 
     def forward(self, sp: Tensor, sp_knn: Tensor) -> Tensor:
         """(M,M,hidden) embedding of superpoints sp (M,3) with angle neighbours sp_knn (M,a)."""
-        inference = not torch.is_grad_enabled()
-        embed = self._embed_inference if inference else (lambda x, proj: proj(sinusoid(x, self.embed_dim)))
+        if not torch.is_grad_enabled():
+            return self._forward_inference(sp, sp_knn)
         diff = sp.unsqueeze(0) - sp.unsqueeze(1)  # [i,j] = p_j - p_i
-        emb = embed(diff.norm(dim=-1) / self.sigma_d, self.proj_d)
+        emb = self.proj_d(sinusoid(diff.norm(dim=-1) / self.sigma_d, self.embed_dim))
         if sp_knn.shape[1] == 0:
             return emb
         ref = sp[sp_knn] - sp.unsqueeze(1)  # (M,a,3) [i,x] = p_x - p_i
-        r = ref.unsqueeze(1)  # (M,1,a,3)
-        d = diff.unsqueeze(2)  # (M,M,1,3)
-        cross = torch.linalg.cross(r.expand(-1, d.shape[1], -1, -1), d.expand(-1, -1, r.shape[2], -1), dim=-1)
-        angle = torch.atan2(cross.norm(dim=-1), (r * d).sum(-1))  # (M,M,a)
-        emb_a = embed(angle / self.sigma_a, self.proj_a).amax(dim=2)
-        return emb.add_(emb_a) if inference else emb + emb_a
+        return emb + self._angle_embedding(ref, diff, lambda x: self.proj_a(sinusoid(x, self.embed_dim)))
 
-    def _embed_inference(self, x: Tensor, proj: nn.Linear) -> Tensor:
+    def _angle_embedding(self, ref: Tensor, diff: Tensor, embed: Callable[[Tensor], Tensor]) -> Tensor:
+        """(R,M,hidden) max over x of embed(angle(p_x - p_i, p_j - p_i) / sigma_a) for R rows i:
+        ref (R,a,3) [i,x] = p_x - p_i, diff (R,M,3) [i,j] = p_j - p_i."""
+        r = ref.unsqueeze(1)  # (R,1,a,3)
+        d = diff.unsqueeze(2)  # (R,M,1,3)
+        cross = torch.linalg.cross(r.expand(-1, d.shape[1], -1, -1), d.expand(-1, -1, r.shape[2], -1), dim=-1)
+        angle = torch.atan2(cross.norm(dim=-1), (r * d).sum(-1))  # (R,M,a)
+        return embed(angle / self.sigma_a).amax(dim=2)
+
+    def _forward_inference(self, sp: Tensor, sp_knn: Tensor) -> Tensor:
+        """forward without autograd: the projections of the sin and cos parts take the matching (even / odd)
+        weight columns instead of an interleaved embedding, and the angle term runs over blocks of rows i into
+        a reused buffer (same sums, float32 rounding)."""
+        m, a = sp.shape[0], sp_knn.shape[1]
+        diff = sp.unsqueeze(0) - sp.unsqueeze(1)  # [i,j] = p_j - p_i
+        emb = self._embed_inference(diff.norm(dim=-1) / self.sigma_d, self.proj_d)
+        if a == 0 or m == 0:
+            return emb
+        ref = sp[sp_knn] - sp.unsqueeze(1)  # (M,a,3) [i,x] = p_x - p_i
+        block = max(1, _EMBED_TRIPLETS // (m * a))
+        buf = sp.new_empty(block * m * a, self.proj_a.out_features)
+        for lo in range(0, m, block):
+            hi = min(m, lo + block)
+            embed = partial(self._embed_inference, proj=self.proj_a, out=buf[: (hi - lo) * m * a])
+            emb[lo:hi] += self._angle_embedding(ref[lo:hi], diff[lo:hi], embed)
+        return emb
+
+    def _embed_inference(self, x: Tensor, proj: nn.Linear, out: Tensor | None = None) -> Tensor:
         """proj(sinusoid(x)) without building the interleaved embedding: sin and cos parts times the matching
         (even / odd) weight columns, accumulated in one output (same sum, float32 rounding)."""
         k = torch.arange(0, self.embed_dim, 2, device=x.device, dtype=x.dtype)
         ang = (x.unsqueeze(-1) * torch.exp(-math.log(10000.0) * k / self.embed_dim)).reshape(-1, k.numel())
-        out = torch.addmm(proj.bias, torch.sin(ang), proj.weight[:, 0::2].t())
+        out = torch.addmm(proj.bias, torch.sin(ang), proj.weight[:, 0::2].t(), out=out)
         out.addmm_(torch.cos(ang), proj.weight[:, 1::2].t())
         return out.view(*x.shape, -1)
+
+
+_EMBED_TRIPLETS = 1 << 15  # (i, j, x) triplets per block of the angle embedding's inference path
 
 
 class _Attention(nn.Module):
