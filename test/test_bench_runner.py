@@ -9,7 +9,7 @@ import pytest
 
 from fflogo_core.bench.data import list_pairs
 from fflogo_core.bench.methods import Method, MethodOutput, resolve
-from fflogo_core.bench.runner import RunConfig, run_benchmark
+from fflogo_core.bench.runner import RunConfig, run_benchmark, run_method
 
 
 def _pair_dir(root: Path, name: str, seed: int) -> Path:
@@ -81,3 +81,24 @@ def test_logo_ablation_methods_switch_off_one_choice_each() -> None:
     assert dict(methods["fflogo-fpfh-noselect"].run.overrides) == {"logo_select": False}
     assert dict(methods["fflogo-fpfh-nopolish"].run.overrides) == {"logo_polish": False}
     assert not any(m.name.startswith("fflogo-fpfh-") for m in resolve(["default"]))
+
+
+def test_method_timeout_overrides_the_global_one(tmp_path: Path) -> None:
+    """A per-method timeout cuts a slow method while the others keep the (longer) global limit."""
+    import time as _time
+
+    from fflogo_core.bench.cli import _method_timeouts
+
+    def slow(source, target, seed, voxel):
+        t0 = _time.perf_counter()
+        while _time.perf_counter() - t0 < 3.0:  # Python loop, so the alarm can interrupt it
+            pass
+        return MethodOutput(np.eye(4))
+
+    assert _method_timeouts(["gmmreg=15", " slow = 0.5"]) == {"gmmreg": 15.0, "slow": 0.5}
+    for bad in ("gmmreg", "=3", "gmmreg=x", "gmmreg=-1"):
+        with pytest.raises(ValueError, match="NAME=SECONDS"):
+            _method_timeouts([bad])
+    cfg = RunConfig(timeout_s=10.0, method_timeouts={"slow": 0.5}, progress=False)
+    ok, dt, *_ = run_method(Method("slow", "slow", False, slow), np.zeros((5, 3)), np.zeros((5, 3)), np.eye(4), 0, cfg)
+    assert not ok and dt < 2.0

@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--voxel", type=float, default=0.05, help="voxel size passed to every method (m)")
     parser.add_argument("--seed", type=int, default=0, help="base seed")
     parser.add_argument("--timeout", type=float, default=0.0, help="seconds per method call, 0 = none")
+    parser.add_argument("--method-timeout", action="append", default=[], metavar="NAME=SECONDS",
+                        help="timeout of one method instead of --timeout (repeatable), e.g. gmmreg=15")
     parser.add_argument("--weights", default=None, help="learned-backend weights (.pt); enables the *-learned methods")
     parser.add_argument("--resume", action="store_true", help="append to an existing results.csv, skipping done rows")
     parser.add_argument("--report-only", action="store_true", help="rewrite results.md/png from results.csv")
@@ -75,6 +77,21 @@ def _git_commit() -> str:
         return ""
 
 
+def _method_timeouts(items: list[str]) -> dict[str, float]:
+    """{method: seconds} from NAME=SECONDS items; a malformed item raises ValueError naming it."""
+    out = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        try:
+            seconds = float(value)
+        except ValueError:
+            seconds = float("nan")
+        if not name.strip() or not seconds >= 0:
+            raise ValueError(f"--method-timeout expects NAME=SECONDS, got {item!r}")
+        out[name.strip()] = seconds
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and write results.csv, results.md, results.png and run.json under --out."""
     names = [n for item in (args.methods or []) for n in item.split(",") if n] or None
@@ -97,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
         if args.limit is not None and args.limit < len(refs):
             refs = [refs[i] for i in np.linspace(0, len(refs) - 1, args.limit).round().astype(int)]
         cfg = RunConfig(voxel=args.voxel, runs=args.runs, seed=args.seed, workers=args.workers,
-                        timeout_s=args.timeout, progress=not args.no_progress, weights_path=args.weights)
+                        timeout_s=args.timeout, method_timeouts=_method_timeouts(args.method_timeout),
+                        progress=not args.no_progress, weights_path=args.weights)
         info = {"command": command, "dataset": str(args.dataset), "layout": args.layout, "pairs": len(refs),
                 "methods": [m.name for m in methods], "config": {k: v for k, v in vars(cfg).items()
                                                                  if k != "thresholds"},

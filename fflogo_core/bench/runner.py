@@ -36,6 +36,7 @@ class RunConfig:
     seed: int = 0  # base seed; run r on pair i uses seed + r * 100_000 + i
     workers: int = 1  # >1: a process pool, one pair per task
     timeout_s: float = 0.0  # per method call; 0 disables
+    method_timeouts: dict[str, float] = field(default_factory=dict)  # per-method overrides of timeout_s
     progress: bool = True
     weights_path: str | None = None  # learned-backend weights (None: the package default, if present)
     thresholds: Thresholds = field(default_factory=Thresholds)
@@ -104,7 +105,7 @@ def run_method(method: Method, source: np.ndarray, target: np.ndarray, T_gt: np.
     """Run one method once; never raises: a failure comes back as ok=False with the error text."""
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        with _time_limit(cfg.timeout_s):
+        with _time_limit(cfg.method_timeouts.get(method.name, cfg.timeout_s)):
             out = method.run(source, target, seed, cfg.voxel)
         dt = time.perf_counter() - t0
         T = np.asarray(out.transformation, dtype=np.float64)
