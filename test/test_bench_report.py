@@ -17,7 +17,7 @@ def _write_csv(path: Path) -> None:
         Row("p1", "b", 0, 1, True, True, 4.0, 0.2, 0.4, 0.0, 10, 10, meta=json.dumps({"overlap": "0.8"})),
     ]
     for r in rows:
-        r.meta = json.dumps({"overlap": "0.8" if r.pair == "p1" else "0.2"})
+        r.meta = json.dumps({"overlap": "0.8" if r.pair == "p1" else "0.2", "family": "rooms" if r.pair == "p1" else "halls"})
     with path.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
@@ -35,6 +35,8 @@ def test_report_writes_table_csv_png(tmp_path: Path) -> None:
     assert text.index("`b`") < text.index("Method A")  # requested order
     assert "features" in text and "RuntimeError: boom" in text
     assert "| `a` | 100.0 | - | - | 0.0 |" in text  # recall by overlap bin: p0 (0.2) recalled, p1 (0.8) not
+    assert "| Method | halls (n=1) | rooms (n=1) |" in text  # recall by scene family: p0 halls, p1 rooms
+    assert "| `a` | 100.0 | 0.0 |" in text and "| `b` | 0.0 | 100.0 |" in text
     assert png.stat().st_size > 1000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with csv_path.open() as fh:
         assert len(list(csv.DictReader(fh))) == 4

@@ -94,27 +94,45 @@ def stage_table(rows: list[dict[str, str]], order: Iterable[str] | None = None) 
 OVERLAP_BINS: tuple[float, ...] = (0.0, 0.3, 0.5, 0.7, 1.01)
 
 
-def overlap_table(rows: list[dict[str, str]], order: Iterable[str] | None = None,
-                  bins: tuple[float, ...] = OVERLAP_BINS) -> str:
-    """Recall % per method and per bin of the pair's source overlap (from the simulator's pairs.csv `overlap`)."""
-    ov = {}
+def _meta(rows: list[dict[str, str]], key: str) -> dict[str, str]:
+    """{pair: meta[key]} over rows whose simulator meta has the key."""
+    out = {}
     for r in rows:
-        v = _f(json.loads(r.get("meta") or "{}").get("overlap"))
-        if math.isfinite(v):
-            ov[r["pair"]] = v
-    if not ov:
-        return ""
-    edges = list(zip(bins[:-1], bins[1:]))
-    counts = [sum(lo <= v < hi for v in ov.values()) for lo, hi in edges]
-    head = [f"{lo:.1f}-{min(hi, 1.0):.1f} (n={c})" for (lo, hi), c in zip(edges, counts)]
-    lines = ["| Method | " + " | ".join(head) + " |", "|---|" + "---:|" * len(edges)]
+        v = json.loads(r.get("meta") or "{}").get(key)
+        if v not in (None, ""):
+            out[r["pair"]] = v
+    return out
+
+
+def _recall_by_group(rows: list[dict[str, str]], order: Iterable[str] | None, group: dict[str, str],
+                     columns: list[str]) -> str:
+    """Markdown table: recall % per method (rows) and per pair group (columns, with their pair counts)."""
+    counts = {c: sum(g == c for g in group.values()) for c in columns}
+    lines = ["| Method | " + " | ".join(f"{c} (n={counts[c]})" for c in columns) + " |", "|---|" + "---:|" * len(columns)]
     for m in method_order(rows, order):
         cells = []
-        for lo, hi in edges:
-            mine = [r for r in rows if r["method"] == m and lo <= ov.get(r["pair"], -1.0) < hi]
+        for c in columns:
+            mine = [r for r in rows if r["method"] == m and group.get(r["pair"]) == c]
             cells.append(_fmt(100.0 * sum(_truthy(r["recalled"]) for r in mine) / len(mine), 1) if mine else "-")
         lines.append(f"| `{m}` | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def overlap_table(rows: list[dict[str, str]], order: Iterable[str] | None = None,
+                  bins: tuple[float, ...] = OVERLAP_BINS) -> str:
+    """Recall % per method and per bin of the pair's source overlap (from the simulator's pairs.csv `overlap`)."""
+    ov = {p: _f(v) for p, v in _meta(rows, "overlap").items() if math.isfinite(_f(v))}
+    if not ov:
+        return ""
+    names = [f"{lo:.1f}-{min(hi, 1.0):.1f}" for lo, hi in zip(bins[:-1], bins[1:])]
+    group = {p: next((n for n, lo, hi in zip(names, bins[:-1], bins[1:]) if lo <= v < hi), "") for p, v in ov.items()}
+    return _recall_by_group(rows, order, group, names)
+
+
+def family_table(rows: list[dict[str, str]], order: Iterable[str] | None = None) -> str:
+    """Recall % per method and per simulated scene family (pairs.csv `family`), e.g. for a family held out of training."""
+    group = _meta(rows, "family")
+    return _recall_by_group(rows, order, group, sorted(set(group.values()))) if group else ""
 
 
 def failure_table(rows: list[dict[str, str]]) -> str:
@@ -177,6 +195,9 @@ def write_report(csv_path: str | Path, out_dir: str | Path, order: Iterable[str]
     ot = overlap_table(rows, order)
     if ot:
         parts += ["", "Recall % by source overlap (share of stereo points within 0.1 m of the LiDAR side):", "", ot]
+    fam = family_table(rows, order)
+    if fam:
+        parts += ["", "Recall % by scene family:", "", fam]
     ft = failure_table(rows)
     if ft:
         parts += ["", "Failures:", "", ft]
