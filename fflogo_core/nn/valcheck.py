@@ -1,0 +1,48 @@
+"""Validation metrics of weights files on the cached validation pairs, exactly as `fflogo train` measures each epoch.
+
+    python -m fflogo_core.nn.valcheck fflogo_core/weights/ff_geotr.pt runs/ff_geotr2/best.pt \
+        [--cache out/train_cache/sim --num-val 20 --threads 1]
+
+Uses `train.validate` (loss, mutual top-1 inlier ratio, RANSAC registration recall) on the cached pairs of seeds
+90000.. (the ones `fflogo train --num-val N` validates on; pairs marked .skip are left out as there).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from .cli import VAL_SEED_BASE
+from .data import load_example
+from .train import TrainConfig, validate
+from .weights import load_model
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    """Print one JSON line per weights file."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("weights", nargs="+")
+    p.add_argument("--cache", default="out/train_cache/sim", help="cache folder of one data source")
+    p.add_argument("--num-val", type=int, default=20)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    paths = [Path(args.cache) / f"pair_{s:06d}.npz" for s in range(VAL_SEED_BASE, VAL_SEED_BASE + args.num_val)]
+    paths = [q for q in paths if q.exists()]
+    if not paths:
+        raise FileNotFoundError(f"no cached validation pairs in {args.cache} (run `fflogo train --cache-only`)")
+    val = [load_example(q) for q in paths]
+    rows = []
+    for w in args.weights:
+        net = load_model(w)
+        ckpt_epoch = torch.load(w, map_location="cpu", weights_only=True).get("epoch")
+        res = validate(net, val, TrainConfig(threads=args.threads), None)
+        rows.append({"weights": w, "epoch": ckpt_epoch, "val_pairs": len(val), **res})
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
