@@ -152,7 +152,6 @@ class _Attention(nn.Module):
         x = self.norm1(x + self.out(o))
         return self.norm2(x + self.ffn(x))
 
-
     def _geometric_scores(self, q: Tensor, emb: Tensor) -> Tensor:
         """(H,M,N) q_hm . (W_p e_mn + b_p)_h reassociated as (W_p,h^T q_hm) . e_mn + q_hm . b_p,h.
 
