@@ -4,7 +4,8 @@
         [--cache out/train_cache/sim --num-val 20 --threads 1]
 
 Uses `train.validate` (loss, mutual top-1 inlier ratio, RANSAC registration recall) on the cached pairs of seeds
-90000.. (the ones `fflogo train --num-val N` validates on; pairs marked .skip are left out as there).
+90000.. (the ones `fflogo train --num-val N` validates on; pairs marked .skip are left out as there). --fpfh adds
+the same inlier ratio and recall for the pairs' raw FPFH (the network's FPFH input) as a baseline.
 """
 from __future__ import annotations
 
@@ -12,10 +13,12 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from .cli import VAL_SEED_BASE
 from .data import load_example
+from .evaluate import match_metrics
 from .train import TrainConfig, validate
 from .weights import load_model
 
@@ -27,6 +30,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--cache", default="out/train_cache/sim", help="cache folder of one data source")
     p.add_argument("--num-val", type=int, default=20)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--fpfh", action="store_true", help="also the raw-FPFH baseline")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     paths = [Path(args.cache) / f"pair_{s:06d}.npz" for s in range(VAL_SEED_BASE, VAL_SEED_BASE + args.num_val)]
@@ -40,6 +44,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
         ckpt_epoch = torch.load(w, map_location="cpu", weights_only=True).get("epoch")
         res = validate(net, val, TrainConfig(threads=args.threads), None)
         rows.append({"weights": w, "epoch": ckpt_epoch, "val_pairs": len(val), **res})
+        print(json.dumps(rows[-1]), flush=True)
+    if args.fpfh:
+        cfg = TrainConfig()
+        m = [match_metrics(ex.src.points, ex.src.fpfh, ex.tgt.points, ex.tgt.fpfh, ex.T, cfg.prepare.voxel_size)
+             for ex in val]
+        rows.append({"weights": "raw FPFH", "val_pairs": len(val),
+                     "val_ir": float(np.mean([x.inlier_ratio for x in m])),
+                     "val_rr": float(np.mean([x.registered for x in m]))})
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
