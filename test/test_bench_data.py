@@ -65,3 +65,7 @@ def test_cli_end_to_end_real_npy(tmp_path: Path) -> None:
     for f in ("results.csv", "results.md", "results.png", "run.json"):
         assert (out / f).is_file(), f
     assert "`icp`" in (out / "results.md").read_text()
+    typo = parser.parse_args([str(d), "--layout", "real-npy", "--methods", "icp", "--out", str(out),
+                              "--method-timeout", "gmmreg=15", "--no-progress"])
+    with pytest.raises(ValueError, match="not in this run"):
+        cli.run(typo)  # a limit for a method the run does not have is a mistake, not a silent no-op

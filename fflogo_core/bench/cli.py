@@ -113,8 +113,12 @@ def run(args: argparse.Namespace) -> int:
         refs = list_pairs(args.dataset, args.layout)
         if args.limit is not None and args.limit < len(refs):
             refs = [refs[i] for i in np.linspace(0, len(refs) - 1, args.limit).round().astype(int)]
+        limits = _method_timeouts(args.method_timeout)
+        unknown = sorted(set(limits) - {m.name for m in methods})
+        if unknown:
+            raise ValueError(f"--method-timeout names methods not in this run: {unknown}")
         cfg = RunConfig(voxel=args.voxel, runs=args.runs, seed=args.seed, workers=args.workers,
-                        timeout_s=args.timeout, method_timeouts=_method_timeouts(args.method_timeout),
+                        timeout_s=args.timeout, method_timeouts=limits,
                         progress=not args.no_progress, weights_path=args.weights)
         info = {"command": command, "dataset": str(args.dataset), "layout": args.layout, "pairs": len(refs),
                 "methods": [m.name for m in methods], "config": {k: v for k, v in vars(cfg).items()
