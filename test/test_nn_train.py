@@ -33,3 +33,29 @@ def test_training_lowers_loss_and_resumes(tmp_path):
     train(cfg, paths, paths[:1], progress=False)
     with open(tmp_path / "run" / "log.csv") as fh:
         assert len(list(csv.DictReader(fh))) == 7
+
+
+def test_training_clouds_are_what_the_pipeline_ff_stage_sees():
+    """frontend_clouds = register()'s K^/L^ -> source filter -> FF grid, so the FPFH input equals the FPFH backend's."""
+    import numpy as np
+
+    from fflogo_core.config import RegistrationConfig
+    from fflogo_core.features.fpfh import compute_fpfh
+    from fflogo_core.nn.data import build_example, frontend_clouds
+    from fflogo_core.nn.synthetic import RawPair
+
+    rng = np.random.default_rng(3)
+    near = synthetic_pair(11, SyntheticConfig(density=150.0, room=(4.0, 5.0)))
+    far = rng.uniform(-1, 1, (400, 3)) * 0.3 + [9.0, 0.0, 0.0]  # a blob beyond the 6 m stereo range cap
+    raw = RawPair(np.vstack([near.source, far]), near.target, near.T_source_to_target, "synthetic", 11)
+    prep = PrepareConfig(voxel_size=0.1, max_superpoints=64)
+    src, tgt = frontend_clouds(raw, prep)
+    cfg = RegistrationConfig()
+    assert np.linalg.norm(src.points, axis=1).max() <= cfg.source_max_range
+    assert len(src.points) < len(frontend_clouds(raw, PrepareConfig(voxel_size=0.05))[0].points)
+    ex = build_example(raw, prep, LossConfig())
+    assert len(ex.src.points) == len(src.points)  # under max_points: no crop
+    radius = cfg.fpfh_radius_factor * cfg.feature_voxel_size
+    np.testing.assert_allclose(ex.src.fpfh * 100.0, compute_fpfh(src, radius, cfg.fpfh_max_nn), atol=1e-6)
+    off = build_example(raw, PrepareConfig(voxel_size=0.1, max_superpoints=64, frontend=False), LossConfig())
+    assert np.linalg.norm(off.src.points, axis=1).max() > 8.0  # without the front end the far blob stays

@@ -34,9 +34,12 @@ class LearnedBackend:
     def from_config(cls, config: "RegistrationConfig") -> "LearnedBackend":  # noqa: F821
         """Backend with the weights path and device of a RegistrationConfig."""
         level = config.extra.get("learned_level", "fine") if config.extra else "fine"
-        if abs(config.voxel_size - 0.05) > 1e-9:
-            log.warning("learned features were trained at 0.05 m voxels; config.voxel_size=%s", config.voxel_size)
-        return cls(weights_path=config.weights_path, device=config.device, level=level)
+        backend = cls(weights_path=config.weights_path, device=config.device, level=level)
+        trained = backend.net.prep.voxel_size
+        if abs(config.voxel_size - trained) > 1e-9:
+            log.warning("learned features were trained on a %g m grid; the FF stage runs on %g m", trained,
+                        config.voxel_size)
+        return backend
 
     def describe_pair(self, source: Cloud, target: Cloud) -> tuple[Features, Features]:
         """Return (source features, target features) of the pair."""

@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("training and validation seeds must stay inside the training range 0..99_999")
     prep, loss = PrepareConfig(), LossConfig()
     factory = _factory(args)
-    cache = Path(args.cache) / args.data
+    cache = Path(args.cache) / (f"{args.data}_v{prep.voxel_size:g}" + ("_fe" if prep.frontend else ""))
     progress = not args.no_progress
     train_paths = build_cache(cache, list(range(args.num_train)), factory, prep, loss, progress)
     val_paths = build_cache(cache, list(range(VAL_SEED_BASE, VAL_SEED_BASE + args.num_val)), factory, prep, loss, progress)

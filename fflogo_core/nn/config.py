@@ -8,7 +8,7 @@ from dataclasses import dataclass
 class PrepareConfig:
     """Rotation-invariant preprocessing: fine neighbourhoods, superpoint spacing, angle neighbours."""
 
-    voxel_size: float = 0.05
+    voxel_size: float = 0.1  # the pipeline's FF grid (RegistrationConfig.feature_voxel_size)
     knn: int = 16  # fine neighbours per point (masked beyond radius)
     radius_factor: float = 5.0  # neighbourhood radius = radius_factor * voxel_size
     superpoint_spacing_factor: float = 6.0  # FPS stops when every point is within spacing of a superpoint
@@ -17,6 +17,8 @@ class PrepareConfig:
     fpfh: bool = True  # FPFH (radius fpfh_radius_factor * voxel) as an extra local input
     fpfh_radius_factor: float = 5.0
     fpfh_max_nn: int = 100
+    frontend: bool = True  # training clouds pass the pipeline's front end (range cap, outlier filter, FF grid)
+    max_points: int = 6000  # training crop per cloud (CPU budget); inference takes whole clouds
 
     @property
     def radius(self) -> float:
@@ -58,6 +60,6 @@ class LossConfig:
     log_scale: float = 24.0
     fine_positive_factor: float = 2.0  # x voxel: fine positives closer than this under the ground truth
     fine_negative_factor: float = 4.0  # x voxel: fine negatives farther than this
-    fine_anchors: int = 256
+    fine_anchors: int = 512
     fine_weight: float = 1.0
     overlap_radius_factor: float = 2.0  # x voxel: point-to-point overlap radius of superpoint patches

@@ -85,16 +85,31 @@ def threedmatch_factory(root: str | Path) -> PairFactory:
 FACTORIES: dict[str, PairFactory] = {"sim": sim_pair, "synthetic": synthetic_pair}
 
 
-def build_example(raw: RawPair, prep: PrepareConfig, loss: LossConfig, max_points: int | None = 3000) -> Example:
-    """Isopycnic sampling, a bounded crop (CPU budget), network preprocessing and ground-truth overlaps of a pair."""
-    clouds = [isopycnic_sample(c, prep.voxel_size, name=n) for c, n in ((raw.source, "source"), (raw.target, "target"))]
-    if max_points:
+def frontend_clouds(raw: RawPair, prep: PrepareConfig) -> list[Cloud]:
+    """(source, target) as the pipeline's FF stage sees them: K^/L^, the source filter, then prep's grid."""
+    from dataclasses import replace
+
+    from ..config import RegistrationConfig
+    from ..sampling import coarser, filter_source, sample_for
+
+    cfg = replace(RegistrationConfig(), feature_voxel_size=prep.voxel_size)
+    K, L = sample_for(raw.source, cfg, "source"), sample_for(raw.target, cfg, "target")
+    return [coarser(filter_source(K, cfg), cfg), coarser(L, cfg)]
+
+
+def build_example(raw: RawPair, prep: PrepareConfig, loss: LossConfig) -> Example:
+    """Front end (or isopycnic sampling), a bounded crop (CPU budget), network preprocessing and gt overlaps."""
+    if prep.frontend:
+        clouds = frontend_clouds(raw, prep)
+    else:
+        clouds = [isopycnic_sample(c, prep.voxel_size, name=n) for c, n in ((raw.source, "source"), (raw.target, "target"))]
+    if prep.max_points:
         rng = np.random.default_rng(raw.seed)
         s = clouds[0].points
         c_src = s[rng.integers(len(s))] * 0.5 + np.median(s, axis=0) * 0.5
-        clouds[0] = limit_points(clouds[0], max_points, c_src)
+        clouds[0] = limit_points(clouds[0], prep.max_points, c_src)
         c_tgt = transform_points(raw.T_source_to_target, clouds[0].points.mean(0)[None])[0]
-        clouds[1] = limit_points(clouds[1], max_points, c_tgt + rng.uniform(-1.5, 1.5, 3) * [1, 1, 0])
+        clouds[1] = limit_points(clouds[1], prep.max_points, c_tgt + rng.uniform(-1.5, 1.5, 3) * [1, 1, 0])
     src, tgt = (prepare_cloud(c.points, c.normals, prep) for c in clouds)
     ov = superpoint_overlaps(src, tgt, raw.T_source_to_target, loss.overlap_radius_factor * prep.voxel_size)
     return Example(src, tgt, np.asarray(raw.T_source_to_target, dtype=np.float64), ov.astype(np.float32), raw.family, raw.seed)
