@@ -112,7 +112,8 @@ def test_backend_describes_pair(tmp_path, clouds):
     path = tmp_path / "w.pt"
     save_weights(path, FFNet(ModelConfig(), PREP))
     fs, ft = LearnedBackend(weights_path=str(path)).describe_pair(*clouds)
-    assert fs.points.shape == clouds[0].points.shape and ft.descriptors.shape == (len(clouds[1].points), 33 + 64)
+    assert fs.points.shape == clouds[0].points.shape and ft.descriptors.shape == (
+        len(clouds[1].points), 33 * len(PREP.fpfh_radius_factors) + 64)
     np.testing.assert_allclose(np.linalg.norm(fs.descriptors, axis=1), 1.0, rtol=1e-5)
     sp, _ = LearnedBackend(weights_path=str(path), level="superpoint").describe_pair(*clouds)
     assert len(sp.points) == len(sp.descriptors) <= PREP.max_superpoints

@@ -56,6 +56,10 @@ def test_training_clouds_are_what_the_pipeline_ff_stage_sees():
     ex = build_example(raw, prep, LossConfig())
     assert len(ex.src.points) == len(src.points)  # under max_points: no crop
     radius = cfg.fpfh_radius_factor * cfg.feature_voxel_size
-    np.testing.assert_allclose(ex.src.fpfh * 100.0, compute_fpfh(src, radius, cfg.fpfh_max_nn), atol=1e-6)
+    assert ex.src.fpfh.shape[1] == 33 * len(prep.fpfh_radius_factors) == 99
+    np.testing.assert_allclose(ex.src.fpfh[:, :33] * 100.0, compute_fpfh(src, radius, cfg.fpfh_max_nn), atol=1e-6)
+    for i, f in enumerate(prep.fpfh_radius_factors):  # multi-scale input: one Open3D FPFH per radius
+        ref = compute_fpfh(src, f * prep.voxel_size, prep.fpfh_max_nn)
+        np.testing.assert_allclose(ex.src.fpfh[:, 33 * i : 33 * (i + 1)] * 100.0, ref, atol=1e-6)
     off = build_example(raw, PrepareConfig(voxel_size=0.1, max_superpoints=64, frontend=False), LossConfig())
     assert np.linalg.norm(off.src.points, axis=1).max() > 8.0  # without the front end the far blob stays

@@ -15,7 +15,8 @@ class PrepareConfig:
     max_superpoints: int = 256
     angle_k: int = 3  # k nearest superpoints of the triplet-angle embedding
     fpfh: bool = True  # FPFH (radius fpfh_radius_factor * voxel) as an extra local input
-    fpfh_radius_factor: float = 5.0
+    fpfh_radius_factor: float = 5.0  # the FPFH backend's radius: the first 33 input channels
+    fpfh_extra_radius_factors: tuple[float, ...] = (3.0, 8.0)  # more FPFH radii appended (multi-scale input)
     fpfh_max_nn: int = 100
     frontend: bool = True  # training clouds pass the pipeline's front end (range cap, outlier filter, FF grid)
     max_points: int = 6000  # training crop per cloud (CPU budget); inference takes whole clouds
@@ -24,6 +25,11 @@ class PrepareConfig:
     def radius(self) -> float:
         """Fine neighbourhood radius in metres."""
         return self.radius_factor * self.voxel_size
+
+    @property
+    def fpfh_radius_factors(self) -> tuple[float, ...]:
+        """Every FPFH radius of the input, as factors of voxel_size, in channel order."""
+        return (self.fpfh_radius_factor, *self.fpfh_extra_radius_factors)
 
     @property
     def superpoint_spacing(self) -> float:
@@ -36,9 +42,9 @@ class ModelConfig:
     """Network sizes and the geometric structure embedding's scales (GeoTransformer's, scaled down)."""
 
     local_dim: int = 64
-    fpfh_dim: int = 33  # 0: point-pair features only
+    fpfh_dim: int = 99  # 33 per FPFH radius of PrepareConfig.fpfh_radius_factors; 0: point-pair features only
     fpfh_skip: bool = True  # fine descriptor = [unit FPFH, s * unit learned feature], s learned (FPFH-like at s -> 0)
-    skip_scale_init: float = 0.5
+    skip_scale_init: float = 0.3
     hidden: int = 64
     embed_dim: int = 32  # d_t of the sinusoidal distance/angle embeddings
     out_dim: int = 64

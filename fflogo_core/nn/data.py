@@ -132,15 +132,17 @@ def load_example(path: Path) -> Example:
 
 
 def ensure_fpfh(paths: list[Path], prep: PrepareConfig, progress: bool = True) -> None:
-    """Add FPFH inputs to cached Examples written without them (when prep.fpfh)."""
+    """Give cached Examples the FPFH inputs of prep (computing only the radii a cached cloud lacks)."""
     if not prep.fpfh:
         return
+    factors = prep.fpfh_radius_factors
     for path in tqdm(paths, desc="fpfh", disable=not progress, leave=False):
         ex = load_example(path)
-        if ex.src.fpfh.shape[1] and ex.tgt.fpfh.shape[1]:
+        if all(c.fpfh.shape[1] == 33 * len(factors) for c in (ex.src, ex.tgt)):
             continue
         for c in (ex.src, ex.tgt):
-            c.fpfh = point_fpfh(c.points, c.normals, prep)
+            have = c.fpfh.shape[1] // 33 if c.fpfh.shape[1] % 33 == 0 and c.fpfh.shape[1] <= 33 * len(factors) else 0
+            c.fpfh = np.hstack([c.fpfh[:, : 33 * have], point_fpfh(c.points, c.normals, prep, factors[have:])])
         tmp = path.with_suffix(".tmp.npz")
         save_example(tmp, ex)
         tmp.rename(path)

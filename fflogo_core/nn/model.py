@@ -184,6 +184,13 @@ def pool_superpoints(feats: Tensor, assign: Tensor, count: int) -> Tensor:
     return torch.cat([torch.nan_to_num(mx, neginf=0.0), mean], dim=1)
 
 
+def unit_fpfh(fpfh: Tensor) -> Tensor:
+    """(N,33 R) FPFH of R radii, each 33-bin block on the unit sphere, the whole row of unit length."""
+    blocks = fpfh.shape[1] // 33
+    unit = nn.functional.normalize(fpfh.view(len(fpfh), blocks, 33), dim=-1)
+    return unit.view(len(fpfh), -1) / math.sqrt(blocks)
+
+
 class FFNet(nn.Module):
     """The FF module's network; invariant to a rigid motion of either input by construction."""
 
@@ -217,5 +224,5 @@ class FFNet(nn.Module):
         n = nn.functional.normalize
         if self.skip_log_scale is not None:
             scale = self.skip_log_scale.exp()
-            fine = [torch.cat([n(b["fpfh"], dim=-1), scale * n(f, dim=-1)], dim=-1) for f, b in zip(fine, (src, tgt))]
+            fine = [torch.cat([unit_fpfh(b["fpfh"]), scale * n(f, dim=-1)], dim=-1) for f, b in zip(fine, (src, tgt))]
         return NetOutput(n(fine[0], dim=-1), n(fine[1], dim=-1), n(self.sp_out(x), dim=-1), n(self.sp_out(y), dim=-1))

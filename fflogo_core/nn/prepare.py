@@ -22,7 +22,7 @@ class PreparedCloud:
     sp_index: np.ndarray  # (M,) int64 superpoints as indices into points
     assign: np.ndarray  # (N,) int64 nearest superpoint of every point
     sp_knn: np.ndarray  # (M,a) int64 nearest other superpoints (angle embedding)
-    fpfh: np.ndarray  # (N,33) float64 FPFH / 100, or (N,0) when disabled
+    fpfh: np.ndarray  # (N,33 x radii) float64 FPFH / 100, or (N,0) when disabled
 
     @property
     def superpoints(self) -> np.ndarray:
@@ -114,14 +114,17 @@ def prepare_cloud(points: np.ndarray, normals: np.ndarray, cfg: PrepareConfig | 
     return PreparedCloud(points, normals, knn, mask, local_shape(points, knn, mask), sp_index, assign, sp_knn, fpfh)
 
 
-def point_fpfh(points: np.ndarray, normals: np.ndarray, cfg: PrepareConfig) -> np.ndarray:
-    """FPFH of the FPFH backend (same radius / max_nn), scaled by 1/100.
+def point_fpfh(points: np.ndarray, normals: np.ndarray, cfg: PrepareConfig,
+               factors: tuple[float, ...] | None = None) -> np.ndarray:
+    """(N,33 per radius) FPFH at each radius factor (default cfg.fpfh_radius_factors), scaled by 1/100.
 
-    Computed by `features.fast_fpfh.fpfh`, equal to Open3D's compute_fpfh_feature (which made the training cache)
-    to float64 rounding and several times faster on the sparse neighbourhoods of the pipeline's clouds."""
+    The first block is the FPFH backend's descriptor (same radius / max_nn). Computed by `features.fast_fpfh.fpfh`,
+    equal to Open3D's compute_fpfh_feature to float64 rounding and faster on the pipeline's sparse clouds."""
     from ..features.fast_fpfh import fpfh
 
-    return fpfh(points, normals, cfg.fpfh_radius_factor * cfg.voxel_size, cfg.fpfh_max_nn) / 100.0
+    factors = cfg.fpfh_radius_factors if factors is None else factors
+    blocks = [fpfh(points, normals, f * cfg.voxel_size, cfg.fpfh_max_nn) / 100.0 for f in factors]
+    return np.hstack(blocks) if blocks else np.zeros((len(points), 0))
 
 
 def prepared_from_dict(data: dict[str, np.ndarray], prefix: str = "") -> PreparedCloud:

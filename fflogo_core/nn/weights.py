@@ -56,7 +56,9 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     path = Path(path) if path is not None else DEFAULT_WEIGHTS
     ckpt = read_checkpoint(path, device)
     try:
-        net = FFNet(ModelConfig(**ckpt["model_config"]), PrepareConfig(**ckpt["prepare_config"]))
+        prep = {"fpfh_extra_radius_factors": (), **ckpt["prepare_config"]}  # files before multi-scale FPFH: one radius
+        prep["fpfh_extra_radius_factors"] = tuple(prep["fpfh_extra_radius_factors"])
+        net = FFNet(ModelConfig(**ckpt["model_config"]), PrepareConfig(**prep))
         net.load_state_dict(ckpt["state_dict"])
     except (TypeError, KeyError, RuntimeError) as exc:
         raise WeightsError(f"learned-feature weights file {path} does not match the FF network: {exc}") from exc
