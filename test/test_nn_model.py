@@ -124,4 +124,7 @@ def test_shipped_weights_load():
 
     assert DEFAULT_WEIGHTS.stat().st_size < 20 * 2**20
     net = load_model()
-    assert net.prep.voxel_size == 0.05 and not net.training
+    from fflogo_core.config import RegistrationConfig
+
+    # trained on the clouds the FF stage describes: front end on, the FF grid of the default config
+    assert net.prep.voxel_size == RegistrationConfig().feature_voxel_size and net.prep.frontend and not net.training

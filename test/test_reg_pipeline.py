@@ -24,11 +24,12 @@ def test_register_recovers_random_motion_of_scene_pair() -> None:
 
 
 @pytest.mark.skipif(not REAL.is_dir(), reason="../shared/data/real/3dmatch_demo absent")
-def test_real_pair_ff_logo() -> None:
-    """The real 3DMatch pair (source onto target = T_gt) within RE < 5 deg, TE < 0.1 m."""
+@pytest.mark.parametrize("features", ["fpfh", "learned"])
+def test_real_pair_ff_logo(features: str) -> None:
+    """The real 3DMatch pair (source onto target = T_gt) within RE < 5 deg, TE < 0.1 m, with either backend."""
     source, target = np.load(REAL / "source.npy"), np.load(REAL / "target.npy")
     T_gt = np.load(REAL / "T_gt.npy")
-    res = register(source, target, RegistrationConfig(refine="logo"))
+    res = register(source, target, RegistrationConfig(refine="logo", features=features))
     re, te = registration_errors(res.transformation, T_gt)
     assert re < 5.0 and te < 0.1, (re, te, res.refine_method, res.patch_status)
 

@@ -6,11 +6,16 @@
 Uses `train.validate` (loss, mutual top-1 inlier ratio, RANSAC registration recall) on the cached pairs of seeds
 90000.. (the ones `fflogo train --num-val N` validates on; pairs marked .skip are left out as there). --fpfh adds
 the same inlier ratio and recall for the pairs' raw FPFH (the network's FPFH input) as a baseline.
+
+--skip-scales S.. re-measures each file with the fine descriptor's learned-part scale s ([unit FPFH, s x unit
+learned]) set to each S; --export PATH writes the first file's weights with the best s (validation recall, then
+inlier ratio) as a shippable weights file (its metrics record the calibration).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +25,7 @@ from .cli import VAL_SEED_BASE
 from .data import load_example
 from .evaluate import match_metrics
 from .train import TrainConfig, validate
-from .weights import load_model
+from .weights import load_model, read_checkpoint, save_weights
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -31,6 +36,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--num-val", type=int, default=20)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--fpfh", action="store_true", help="also the raw-FPFH baseline")
+    p.add_argument("--skip-scales", type=float, nargs="+", default=[], help="learned-part scales s to try")
+    p.add_argument("--export", help="write the first weights file with its best skip scale here")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     paths = [Path(args.cache) / f"pair_{s:06d}.npz" for s in range(VAL_SEED_BASE, VAL_SEED_BASE + args.num_val)]
@@ -42,9 +49,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for w in args.weights:
         net = load_model(w)
         ckpt_epoch = torch.load(w, map_location="cpu", weights_only=True).get("epoch")
-        res = validate(net, val, TrainConfig(threads=args.threads), None)
-        rows.append({"weights": w, "epoch": ckpt_epoch, "val_pairs": len(val), **res})
+        res = validate(net, val, TrainConfig(threads=args.threads), "warehouse")
+        trained = float(net.skip_log_scale.exp()) if net.skip_log_scale is not None else None
+        rows.append({"weights": w, "epoch": ckpt_epoch, "val_pairs": len(val), "skip_scale": trained, **res})
         print(json.dumps(rows[-1]), flush=True)
+        for scale in args.skip_scales if net.skip_log_scale is not None else []:
+            with torch.no_grad():
+                net.skip_log_scale.fill_(math.log(scale))
+            res = validate(net, val, TrainConfig(threads=args.threads), "warehouse")
+            rows.append({"weights": w, "epoch": ckpt_epoch, "val_pairs": len(val), "skip_scale": scale, **res})
+            print(json.dumps(rows[-1]), flush=True)
+    if args.export:
+        _export_best(args.weights[0], [r for r in rows if r["weights"] == args.weights[0]], Path(args.export))
     if args.fpfh:
         cfg = TrainConfig()
         m = [match_metrics(ex.src.points, ex.src.fpfh, ex.tgt.points, ex.tgt.fpfh, ex.T, cfg.prepare.voxel_size)
@@ -54,6 +70,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
                      "val_rr": float(np.mean([x.registered for x in m]))})
         print(json.dumps(rows[-1]), flush=True)
     return rows
+
+
+def _export_best(path: str, rows: list[dict], dest: Path) -> None:
+    """Save path's network with the skip scale of its best row (val recall, then inlier ratio) to dest."""
+    best = max(rows, key=lambda r: (r["val_rr"], r["val_ir"]))
+    net = load_model(path)
+    if best["skip_scale"] is not None:
+        with torch.no_grad():
+            net.skip_log_scale.fill_(math.log(best["skip_scale"]))
+    ckpt = read_checkpoint(path)
+    metrics = dict(ckpt.get("metrics", {})) | {f"calibrated_{k}": v for k, v in best.items() if k != "weights"}
+    save_weights(dest, net, epoch=ckpt.get("epoch"), metrics=metrics)
+    print(json.dumps({"exported": str(dest), "skip_scale": best["skip_scale"], "val_rr": best["val_rr"]}), flush=True)
 
 
 if __name__ == "__main__":
