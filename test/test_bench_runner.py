@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import csv
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -102,3 +104,16 @@ def test_method_timeout_overrides_the_global_one(tmp_path: Path) -> None:
     cfg = RunConfig(timeout_s=10.0, method_timeouts={"slow": 0.5}, progress=False)
     ok, dt, *_ = run_method(Method("slow", "slow", False, slow), np.zeros((5, 3)), np.zeros((5, 3)), np.eye(4), 0, cfg)
     assert not ok and dt < 2.0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl death signal is Linux-only")
+def test_pool_workers_die_with_the_bench_process() -> None:
+    """The pool initializer sets PR_SET_PDEATHSIG, so killing `fflogo bench` cannot leave workers running."""
+    code = (
+        "import ctypes, signal; from fflogo_core.bench.runner import die_with_parent\n"
+        "assert die_with_parent()\n"
+        "v = ctypes.c_int(); ctypes.CDLL(None).prctl(2, ctypes.byref(v), 0, 0, 0)\n"  # PR_GET_PDEATHSIG
+        "print(v.value == signal.SIGTERM)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"

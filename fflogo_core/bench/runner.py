@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import csv
+import ctypes
 import json
 import logging
 import multiprocessing as mp
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -167,6 +169,20 @@ def read_done(csv_path: Path) -> dict[str, set[tuple[str, int]]]:
     return done
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent() -> bool:
+    """Ask Linux to SIGTERM this worker when the bench process dies (a killed run leaves no orphans); False elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def run_benchmark(refs: list[PairRef], methods: list[Method], cfg: RunConfig, csv_path: Path,
                   resume: bool = False) -> list[Row]:
     """Run all methods on all pairs, appending rows to csv_path as pairs finish; return the new rows."""
@@ -193,7 +209,7 @@ def run_benchmark(refs: list[PairRef], methods: list[Method], cfg: RunConfig, cs
             bar.update(1)
 
         if cfg.workers > 1:
-            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as pool:
+            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent) as pool:
                 futures = {pool.submit(_pool_task, t): t[0] for t in tasks}
                 for fut in as_completed(futures):
                     try:

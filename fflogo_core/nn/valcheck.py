@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         net = load_model(w)
         ckpt_epoch = torch.load(w, map_location="cpu", weights_only=True).get("epoch")
         res = validate(net, val, TrainConfig(threads=args.threads), "warehouse")
-        trained = float(net.skip_log_scale.exp()) if net.skip_log_scale is not None else None
+        trained = float(net.skip_log_scale.detach().exp()) if net.skip_log_scale is not None else None
         rows.append({"weights": w, "epoch": ckpt_epoch, "val_pairs": len(val), "skip_scale": trained, **res})
         print(json.dumps(rows[-1]), flush=True)
         for scale in args.skip_scales if net.skip_log_scale is not None else []:
