@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -10,9 +10,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ..config import RegistrationConfig
 from ..features.base import Cloud
 from ..geometry import transform_points
-from ..sampling import isopycnic_sample
+from ..sampling import coarser, filter_source, isopycnic_sample, sample_for
 from ..sim.seeds import TRAINING_SEEDS, check_seed
 from .config import LossConfig, PrepareConfig
 from .loss import superpoint_overlaps
@@ -87,11 +88,6 @@ FACTORIES: dict[str, PairFactory] = {"sim": sim_pair, "synthetic": synthetic_pai
 
 def frontend_clouds(raw: RawPair, prep: PrepareConfig) -> list[Cloud]:
     """(source, target) as the pipeline's FF stage sees them: K^/L^, the source filter, then prep's grid."""
-    from dataclasses import replace
-
-    from ..config import RegistrationConfig
-    from ..sampling import coarser, filter_source, sample_for
-
     cfg = replace(RegistrationConfig(), feature_voxel_size=prep.voxel_size)
     K, L = sample_for(raw.source, cfg, "source"), sample_for(raw.target, cfg, "target")
     return [coarser(filter_source(K, cfg), cfg), coarser(L, cfg)]
