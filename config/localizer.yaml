@@ -88,7 +88,7 @@ fflogo_localizer:
       planar_max_tilt_deg: 10.0  # reject global hypotheses tilted more than this (deg) from the map's +z (0.0 = None)
     registration:
       voxel_size: 0.05  # FF-LOGO isopycnic voxel (m)
-      features: "fpfh"  # feature backend: 'fpfh' or 'learned'
+      features: "learned"  # feature backend: 'fpfh' or 'learned'
       refine: "logo"  # refinement: 'logo', 'go' or 'none'
       normal_radius_factor: 2.0  # RegistrationConfig.normal_radius_factor (see its comment in fflogo_core)
       normal_max_nn: 30  # RegistrationConfig.normal_max_nn (see its comment in fflogo_core)

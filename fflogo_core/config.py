@@ -35,7 +35,7 @@ class RegistrationConfig:
     """FF-LOGO parameters; defaults follow the paper (voxel 0.05 m, n=8 key points, radius 1.5 x d(p,S)_max)."""
 
     voxel_size: float = 0.05
-    features: FeatureKind = "fpfh"
+    features: FeatureKind = "learned"  # the shipped network (MODEL.md); "fpfh" is about 2x faster per pair
     refine: RefineKind = "logo"
     # isopycnic sampling
     normal_radius_factor: float = 2.0  # normal search radius = factor * voxel_size
