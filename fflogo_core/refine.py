@@ -176,13 +176,15 @@ def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray]
     """Index of the candidate with the highest global fitness of source against target (first on ties), and all scores."""
     if not candidates:
         raise ValueError("hypothesis selection needs at least one candidate")
+    if len(target.points) == 0 or len(source.points) == 0:
+        return 0, [0.0] * len(candidates)
     nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(target.points, dtype=np.float64)))
     nns.knn_index()  # one tree for every candidate (evaluate_registration would rebuild it per call)
     scores = []
     for T in candidates:
         moved = np.ascontiguousarray(source.points @ T[:3, :3].T + T[:3, 3], dtype=np.float64)
         d2 = nns.knn_search(o3d.core.Tensor(moved), 1)[1].numpy()[:, 0]
-        scores.append(float((d2 <= distance * distance).mean()) if len(d2) else 0.0)
+        scores.append(float((d2 < distance * distance).mean()))  # strict, as evaluate_registration's radius search
     return int(np.argmax(scores)), scores
 
 

@@ -105,6 +105,35 @@ def test_weights_round_trip_and_backend_error(tmp_path):
         LearnedBackend(weights_path=str(tmp_path / "missing_weights.pt"))
 
 
+def test_weights_from_before_multiscale_fpfh_load_as_one_radius(tmp_path, clouds):
+    """A file whose prepare_config predates fpfh_extra_radius_factors / frontend / max_points loads and runs."""
+    from fflogo_core.features.learned import LearnedBackend
+
+    torch.manual_seed(0)
+    one = PrepareConfig(voxel_size=0.1, fpfh_extra_radius_factors=())
+    path = tmp_path / "old.pt"
+    save_weights(path, FFNet(ModelConfig(fpfh_dim=33), one))
+    ckpt = torch.load(path, weights_only=False)
+    for key in ("fpfh_extra_radius_factors", "frontend", "max_points"):
+        del ckpt["prepare_config"][key]
+    torch.save(ckpt, path)
+    net = load_model(path)
+    assert net.prep.fpfh_radius_factors == (5.0,) and not net.prep.frontend and net.prep.max_points == 3000
+    fs, ft = LearnedBackend(weights_path=str(path)).describe_pair(*clouds)
+    assert fs.descriptors.shape[1] == 33 + 64 and np.isfinite(ft.descriptors).all()
+
+
+def test_unit_fpfh_normalises_each_radius_block():
+    """Every 33-bin block of the skip gets equal weight: unit length / sqrt(blocks), whatever its raw scale."""
+    from fflogo_core.nn.model import unit_fpfh
+
+    x = torch.rand(5, 99, dtype=torch.float64) * torch.tensor([1.0, 10.0, 100.0], dtype=torch.float64).repeat_interleave(33)
+    u = unit_fpfh(x).view(5, 3, 33)
+    np.testing.assert_allclose(u.norm(dim=-1).numpy(), np.full((5, 3), 1 / np.sqrt(3)), rtol=1e-12)
+    np.testing.assert_allclose((u[:, 1] / u[:, 1].norm(dim=-1, keepdim=True)).numpy(),
+                               (x[:, 33:66] / x[:, 33:66].norm(dim=-1, keepdim=True)).numpy(), rtol=1e-12)
+
+
 def test_backend_describes_pair(tmp_path, clouds):
     from fflogo_core.features.learned import LearnedBackend
 

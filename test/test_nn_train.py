@@ -63,3 +63,25 @@ def test_training_clouds_are_what_the_pipeline_ff_stage_sees():
         np.testing.assert_allclose(ex.src.fpfh[:, 33 * i : 33 * (i + 1)] * 100.0, ref, atol=1e-6)
     off = build_example(raw, PrepareConfig(voxel_size=0.1, max_superpoints=64, frontend=False), LossConfig())
     assert np.linalg.norm(off.src.points, axis=1).max() > 8.0  # without the front end the far blob stays
+
+
+def test_cached_single_radius_fpfh_is_upgraded_to_the_multiscale_input(tmp_path):
+    """ensure_fpfh keeps a cache's first FPFH block and appends only the missing radii."""
+    import numpy as np
+
+    from fflogo_core.nn.data import build_example, ensure_fpfh, save_example
+    from fflogo_core.nn.prepare import point_fpfh
+
+    raw = synthetic_pair(12, SyntheticConfig(density=150.0, room=(4.0, 5.0)))
+    one = PrepareConfig(voxel_size=0.1, max_superpoints=64, fpfh_extra_radius_factors=())
+    ex = build_example(raw, one, LossConfig())
+    assert ex.src.fpfh.shape[1] == 33
+    path = tmp_path / "pair.npz"
+    save_example(path, ex)
+    multi = PrepareConfig(voxel_size=0.1, max_superpoints=64)
+    ensure_fpfh([path], multi, progress=False)
+    up = load_example(path)
+    for old, new in ((ex.src, up.src), (ex.tgt, up.tgt)):
+        assert new.fpfh.shape[1] == 99
+        np.testing.assert_array_equal(new.fpfh[:, :33], old.fpfh)
+        np.testing.assert_allclose(new.fpfh[:, 33:], point_fpfh(old.points, old.normals, multi, (3.0, 8.0)), atol=1e-12)

@@ -11,7 +11,7 @@ from fflogo_core.fusion import fuse_local_transforms
 from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
 from fflogo_core.keyregions import farthest_point_sampling, key_regions
 from fflogo_core.matching import gaussian_correlation, mutual_topk, normalize_features
-from fflogo_core.refine import point_to_plane_eig_ratio, refine_logo, select_hypothesis
+from fflogo_core.refine import fitness_of, point_to_plane_eig_ratio, refine_logo, select_hypothesis
 from fflogo_core.sampling import isopycnic_sample
 from scipy.spatial.transform import Rotation
 from test_reg_helpers import sample_surface, scene_mesh
@@ -179,6 +179,8 @@ def test_select_hypothesis_prefers_the_best_global_fit(scene_clouds) -> None:
     off_r = make_transform(Rotation.from_euler("z", 5.0, degrees=True).as_matrix(), [0.0, 0.0, 0.0])
     best, scores = select_hypothesis(K, L, [off_t, np.eye(4), off_r], 0.075)
     assert best == 1 and scores[1] > max(scores[0], scores[2]) + 0.1, scores
+    # one KD-tree for every candidate, yet the same fitness as Open3D's evaluate_registration per candidate
+    np.testing.assert_allclose(scores, [fitness_of(K, L, T, 0.075)[0] for T in (off_t, np.eye(4), off_r)], atol=1e-12)
     with pytest.raises(ValueError):
         select_hypothesis(K, L, [], 0.075)
 

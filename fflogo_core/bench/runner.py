@@ -6,6 +6,7 @@ import ctypes
 import json
 import logging
 import multiprocessing as mp
+import os
 import signal
 import sys
 import threading
@@ -172,15 +173,20 @@ def read_done(csv_path: Path) -> dict[str, set[tuple[str, int]]]:
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def die_with_parent() -> bool:
-    """Ask Linux to SIGTERM this worker when the bench process dies (a killed run leaves no orphans); False elsewhere."""
+def die_with_parent(parent_pid: int | None = None) -> bool:
+    """Ask Linux to SIGTERM this worker when the bench process dies (a killed run leaves no orphans); False elsewhere.
+
+    With parent_pid, a worker whose parent already died before the request exits at once."""
     if not sys.platform.startswith("linux"):
         return False
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) == 0
+        ok = libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)
+    return ok
 
 
 def run_benchmark(refs: list[PairRef], methods: list[Method], cfg: RunConfig, csv_path: Path,
@@ -209,7 +215,8 @@ def run_benchmark(refs: list[PairRef], methods: list[Method], cfg: RunConfig, cs
             bar.update(1)
 
         if cfg.workers > 1:
-            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent) as pool:
+            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent,
+                                     initargs=(os.getpid(),)) as pool:
                 futures = {pool.submit(_pool_task, t): t[0] for t in tasks}
                 for fut in as_completed(futures):
                     try:

@@ -36,9 +36,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--num-val", type=int, default=20)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--fpfh", action="store_true", help="also the raw-FPFH baseline")
-    p.add_argument("--skip-scales", type=float, nargs="+", default=[], help="learned-part scales s to try")
+    p.add_argument("--skip-scales", type=float, nargs="+", default=[], help="learned-part scales s > 0 to try")
+    p.add_argument("--holdout-family", default="warehouse", help="family reported apart (as `fflogo train`)")
     p.add_argument("--export", help="write the first weights file with its best skip scale here")
     args = p.parse_args(argv)
+    if any(x <= 0 for x in args.skip_scales):
+        p.error("--skip-scales must be > 0")
     torch.set_num_threads(args.threads)
     paths = [Path(args.cache) / f"pair_{s:06d}.npz" for s in range(VAL_SEED_BASE, VAL_SEED_BASE + args.num_val)]
     paths = [q for q in paths if q.exists()]
@@ -49,22 +52,23 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for w in args.weights:
         net = load_model(w)
         ckpt_epoch = torch.load(w, map_location="cpu", weights_only=True).get("epoch")
-        res = validate(net, val, TrainConfig(threads=args.threads), "warehouse")
+        cfg = TrainConfig(threads=args.threads, model=net.cfg, prepare=net.prep)  # the file's own grid and sizes
+        res = validate(net, val, cfg, args.holdout_family or None)
         trained = float(net.skip_log_scale.detach().exp()) if net.skip_log_scale is not None else None
         rows.append({"weights": w, "epoch": ckpt_epoch, "val_pairs": len(val), "skip_scale": trained, **res})
         print(json.dumps(rows[-1]), flush=True)
         for scale in args.skip_scales if net.skip_log_scale is not None else []:
             with torch.no_grad():
                 net.skip_log_scale.fill_(math.log(scale))
-            res = validate(net, val, TrainConfig(threads=args.threads), "warehouse")
+            res = validate(net, val, cfg, args.holdout_family or None)
             rows.append({"weights": w, "epoch": ckpt_epoch, "val_pairs": len(val), "skip_scale": scale, **res})
             print(json.dumps(rows[-1]), flush=True)
     if args.export:
         _export_best(args.weights[0], [r for r in rows if r["weights"] == args.weights[0]], Path(args.export))
     if args.fpfh:
-        cfg = TrainConfig()
-        m = [match_metrics(ex.src.points, ex.src.fpfh, ex.tgt.points, ex.tgt.fpfh, ex.T, cfg.prepare.voxel_size)
-             for ex in val]
+        cfg = TrainConfig(prepare=net.prep)
+        m = [match_metrics(ex.src.points, ex.src.fpfh[:, :33], ex.tgt.points, ex.tgt.fpfh[:, :33], ex.T,
+                           cfg.prepare.voxel_size) for ex in val]  # the FPFH backend's block of the input
         rows.append({"weights": "raw FPFH", "val_pairs": len(val),
                      "val_ir": float(np.mean([x.inlier_ratio for x in m])),
                      "val_rr": float(np.mean([x.registered for x in m]))})

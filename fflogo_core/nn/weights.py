@@ -56,7 +56,8 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     path = Path(path) if path is not None else DEFAULT_WEIGHTS
     ckpt = read_checkpoint(path, device)
     try:
-        prep = {"fpfh_extra_radius_factors": (), **ckpt["prepare_config"]}  # files before multi-scale FPFH: one radius
+        # files from before the multi-scale FPFH input: one radius, isopycnic training clouds cut to 3000 points
+        prep = {"fpfh_extra_radius_factors": (), "frontend": False, "max_points": 3000, **ckpt["prepare_config"]}
         prep["fpfh_extra_radius_factors"] = tuple(prep["fpfh_extra_radius_factors"])
         net = FFNet(ModelConfig(**ckpt["model_config"]), PrepareConfig(**prep))
         net.load_state_dict(ckpt["state_dict"])
