@@ -1,6 +1,8 @@
 """The FF network is invariant to rigid motions and normal-sign flips of its inputs; weights errors name the file."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -103,6 +105,12 @@ def test_weights_round_trip_and_backend_error(tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), loaded.state_dict().values()))
     with pytest.raises(FileNotFoundError, match="missing_weights.pt"):
         LearnedBackend(weights_path=str(tmp_path / "missing_weights.pt"))
+    # one network per weights file across backends (register() builds a backend per call); a rewrite reloads
+    assert LearnedBackend(weights_path=str(path)).net is LearnedBackend(weights_path=str(path)).net
+    first = LearnedBackend(weights_path=str(path)).net
+    save_weights(path, FFNet(ModelConfig(), PREP))
+    os.utime(path, ns=(1, 1))  # a different modification time, whatever the clock's resolution
+    assert LearnedBackend(weights_path=str(path)).net is not first
 
 
 def test_weights_from_before_multiscale_fpfh_load_as_one_radius(tmp_path, clouds):

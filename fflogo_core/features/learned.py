@@ -1,8 +1,10 @@
 """Learned FF backend: the geometric-transformer network of fflogo_core.nn with the package's weights."""
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import torch
@@ -13,6 +15,13 @@ from ..nn.weights import DEFAULT_WEIGHTS, load_model
 from .base import Cloud, Features
 
 log = logging.getLogger(__name__)
+
+
+@functools.lru_cache(maxsize=4)
+def _shared_model(path: str, device: str, mtime_ns: int) -> FFNet:
+    """The network of a weights file, loaded once per (file, device, modification time): register() makes a backend
+    per call, and the backend only runs the network in inference mode, so one instance serves every call."""
+    return load_model(path, device)
 
 
 @dataclass
@@ -28,7 +37,9 @@ class LearnedBackend:
 
     def __post_init__(self) -> None:
         """Load the network (clear error naming the file when missing or corrupt)."""
-        self.net = load_model(self.weights_path or DEFAULT_WEIGHTS, self.device)
+        path = Path(self.weights_path or DEFAULT_WEIGHTS)
+        stamp = path.stat().st_mtime_ns if path.is_file() else -1  # a missing file still fails in load_model
+        self.net = _shared_model(str(path.resolve()), self.device, stamp)
 
     @classmethod
     def from_config(cls, config: "RegistrationConfig") -> "LearnedBackend":  # noqa: F821
