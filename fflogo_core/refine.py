@@ -182,7 +182,7 @@ def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray]
     nns.knn_index()  # one tree for every candidate (evaluate_registration would rebuild it per call)
     scores = []
     for T in candidates:
-        moved = np.ascontiguousarray(source.points @ T[:3, :3].T + T[:3, 3], dtype=np.float64)
+        moved = np.ascontiguousarray(transform_points(T, source.points), dtype=np.float64)
         d2 = nns.knn_search(o3d.core.Tensor(moved), 1)[1].numpy()[:, 0]
         scores.append(float((d2 < distance * distance).mean()))  # strict, as evaluate_registration's radius search
     return int(np.argmax(scores)), scores

@@ -137,7 +137,7 @@ def ensure_fpfh(paths: list[Path], prep: PrepareConfig, progress: bool = True) -
         if all(c.fpfh.shape[1] == 33 * len(factors) for c in (ex.src, ex.tgt)):
             continue
         for c in (ex.src, ex.tgt):
-            have = c.fpfh.shape[1] // 33 if c.fpfh.shape[1] % 33 == 0 and c.fpfh.shape[1] <= 33 * len(factors) else 0
+            have = min(c.fpfh.shape[1] // 33, len(factors)) if c.fpfh.shape[1] % 33 == 0 else 0  # leading radii kept
             c.fpfh = np.hstack([c.fpfh[:, : 33 * have], point_fpfh(c.points, c.normals, prep, factors[have:])])
         tmp = path.with_suffix(".tmp.npz")
         save_example(tmp, ex)
