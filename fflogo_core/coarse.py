@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
 
-from .geometry import kabsch, to_o3d, transform_points
+from .features.base import Cloud
+from .geometry import kabsch, rotation_error_deg, to_o3d, transform_points
+from .verify import select_hypothesis
 
 log = logging.getLogger(__name__)
 
@@ -19,6 +21,7 @@ class CoarseResult:
     transformation: np.ndarray  # (4,4)
     inliers: np.ndarray  # (C,) bool
     method: str
+    hypotheses: list[np.ndarray] = field(default_factory=list)  # ranked candidates, best (= transformation) first
 
     @property
     def num_inliers(self) -> int:
@@ -70,18 +73,13 @@ def batched_kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return T
 
 
-def lgr_coarse(
-    src: np.ndarray,
-    dst: np.ndarray,
-    threshold: float,
-    num_seeds: int = 256,
-    group_size: int = 16,
-    refine_iterations: int = 5,
-) -> np.ndarray:
-    """Local-to-global: one Kabsch hypothesis per local group, scored by inliers over all matches, best refined.
+def lgr_hypotheses(src: np.ndarray, dst: np.ndarray, threshold: float, num_seeds: int = 256,
+                   group_size: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Local hypotheses (B,4,4), one Kabsch fit per spatial-compatibility group, and their truncated losses (B,).
 
-    Groups are spatial-compatibility cliques: each seed (highest compatibility degree first) gathers the matches
-    that preserve their distance to it (|d_src - d_dst| < threshold) and share most compatible matches with it.
+    Groups are compatibility cliques: each seed (highest compatibility degree first) gathers the matches that
+    preserve their distance to it (|d_src - d_dst| < threshold) and share most compatible matches with it. The loss
+    is sum(min(residual, threshold)) / threshold over all matches: lower is better.
     """
     n = len(src)
     if n < 3:
@@ -98,33 +96,86 @@ def lgr_coarse(
     groups = np.concatenate([seeds[:, None], members], axis=1)
     hyps = batched_kabsch(src[groups], dst[groups])
     resid = np.linalg.norm(np.einsum("bij,nj->bni", hyps[:, :3, :3], src) + hyps[:, None, :3, 3] - dst[None], axis=2)
-    score = np.minimum(resid, threshold).sum(axis=1) / threshold  # truncated loss: fewer is better
-    best = hyps[int(np.argmin(score))]
-    for _ in range(refine_iterations):
-        r = np.linalg.norm(transform_points(best, src) - dst, axis=1)
+    return hyps, np.minimum(resid, threshold).sum(axis=1) / threshold
+
+
+def refit(T: np.ndarray, src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 5) -> np.ndarray:
+    """Re-estimate T from the matches it explains, Tukey-like re-weighted Kabsch, a few times."""
+    for _ in range(iterations):
+        r = np.linalg.norm(transform_points(T, src) - dst, axis=1)
         inl = r < threshold
         if inl.sum() < 3:
             break
-        w = (1.0 - (r[inl] / threshold) ** 2) ** 2 + 1e-6  # Tukey-like re-weighting
-        best = kabsch(src[inl], dst[inl], w)
-    return best
+        w = (1.0 - (r[inl] / threshold) ** 2) ** 2 + 1e-6
+        T = kabsch(src[inl], dst[inl], w)
+    return T
+
+
+def lgr_coarse(
+    src: np.ndarray,
+    dst: np.ndarray,
+    threshold: float,
+    num_seeds: int = 256,
+    group_size: int = 16,
+    refine_iterations: int = 5,
+) -> np.ndarray:
+    """Local-to-global: the local hypothesis with the lowest truncated loss over all matches, refitted."""
+    hyps, loss = lgr_hypotheses(src, dst, threshold, num_seeds, group_size)
+    return refit(hyps[int(np.argmin(loss))], src, dst, threshold, refine_iterations)
+
+
+def distinct(hyps: list[np.ndarray], limit: int, min_rotation_deg: float, min_translation: float) -> list[int]:
+    """Indices of up to limit hypotheses in their given order, skipping any within both limits of one kept."""
+    kept: list[int] = []
+    for i, T in enumerate(hyps):
+        if len(kept) >= limit:
+            break
+        if all(rotation_error_deg(T[:3, :3], hyps[k][:3, :3]) >= min_rotation_deg
+               or np.linalg.norm(T[:3, 3] - hyps[k][:3, 3]) >= min_translation for k in kept):
+            kept.append(i)
+    return kept
+
+
+def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
+                 score_source: Cloud, score_target: Cloud) -> tuple[list[np.ndarray], list[float]]:
+    """Several coarse hypotheses (RANSAC's and the distinct best local ones, refitted), ranked by their score of
+    score_source against score_target (verify.py); returns (hypotheses, scores), best first."""
+    hyps, loss = lgr_hypotheses(src, dst, threshold, config.lgr_num_seeds, config.lgr_group_size)
+    ranked = [hyps[i] for i in np.argsort(loss, kind="stable")]
+    if config.coarse_ransac_candidate:
+        ranked.insert(0, ransac_coarse(src, dst, threshold, config.ransac_max_iterations, config.ransac_confidence,
+                                       config.ransac_edge_ratio, config.seed))
+    keep = distinct(ranked, config.coarse_hypotheses, config.distinct_rotation_deg,
+                    config.distinct_translation_factor * config.voxel_size)
+    cands = [refit(ranked[i], src, dst, threshold, config.lgr_refine_iterations) for i in keep]
+    _, scores = select_hypothesis(score_source, score_target, cands, config.hypothesis_distance_factor * config.voxel_size)
+    order = np.argsort(-np.asarray(scores), kind="stable")
+    log.debug("coarse multi: %d hypotheses, best scores %s", len(cands), np.round(np.asarray(scores)[order[:5]], 3))
+    return [cands[i] for i in order], [float(scores[i]) for i in order]
 
 
 def estimate_coarse(
-    src: np.ndarray, dst: np.ndarray, config: "RegistrationConfig"  # noqa: F821
+    src: np.ndarray, dst: np.ndarray, config: "RegistrationConfig",  # noqa: F821
+    score_source: Cloud | None = None, score_target: Cloud | None = None,
 ) -> CoarseResult:
-    """T_c from matched points with the estimator named by config.coarse_method."""
+    """T_c from matched points with the estimator named by config.coarse_method ('multi' needs the score clouds)."""
     if len(src) < 3:
         raise ValueError(f"coarse registration needs >= 3 correspondences, got {len(src)}")
     threshold = config.coarse_inlier_factor * config.voxel_size
+    hypotheses: list[np.ndarray] = []
     if config.coarse_method == "ransac":
         T = ransac_coarse(
             src, dst, threshold, config.ransac_max_iterations, config.ransac_confidence, config.ransac_edge_ratio, config.seed
         )
     elif config.coarse_method == "lgr":
         T = lgr_coarse(src, dst, threshold, config.lgr_num_seeds, config.lgr_group_size, config.lgr_refine_iterations)
+    elif config.coarse_method == "multi":
+        if score_source is None or score_target is None:
+            raise ValueError("coarse_method 'multi' needs the clouds to score its hypotheses on")
+        hypotheses, _ = multi_coarse(src, dst, threshold, config, score_source, score_target)
+        T = hypotheses[0]
     else:
-        raise ValueError(f"unknown coarse_method {config.coarse_method!r}; use 'ransac' or 'lgr'")
+        raise ValueError(f"unknown coarse_method {config.coarse_method!r}; use 'ransac', 'lgr' or 'multi'")
     mask = inlier_mask(T, src, dst, threshold)
     log.debug("coarse %s: %d/%d inliers", config.coarse_method, int(mask.sum()), len(src))
-    return CoarseResult(T, mask, config.coarse_method)
+    return CoarseResult(T, mask, config.coarse_method, hypotheses or [T])

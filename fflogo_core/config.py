@@ -1,12 +1,13 @@
 """Registration configuration: the paper's defaults, and every choice beyond the paper behind a flag."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
 FeatureKind = Literal["fpfh", "learned"]
 RefineKind = Literal["logo", "go", "none"]
-CoarseKind = Literal["ransac", "lgr"]
+CoarseKind = Literal["ransac", "lgr", "multi"]
+ScoreKind = Literal["fitness", "structure"]
 TargetSetKind = Literal["coupled", "all"]
 FallbackKind = Literal["go", "coarse"]
 DegeneracyAction = Literal["drop", "weight"]
@@ -23,6 +24,14 @@ def mutual_topk_for(num_correspondences: int) -> int:
     return TOPK_SCHEDULE[max(TOPK_SCHEDULE)]
 
 
+# Lengths that follow voxel_size unless set explicitly: value = factor x voxel_size (the factors reproduce the
+# indoor defaults at the paper's 0.05 m voxel: 6 m source range, 0.1 m FF grid, 0.25 m divergence limit).
+SCALED_LENGTHS: dict[str, float] = {"source_max_range": 120.0, "feature_voxel_size": 2.0,
+                                    "divergence_max_translation": 5.0}
+# Named scales: RegistrationConfig.preset(name) (README lists them)
+PRESETS: dict[str, float] = {"indoor": 0.05, "outdoor": 0.3}
+
+
 def reject_unknown_keys(cls: type, data: dict[str, Any]) -> None:
     """Raise ValueError naming the keys of data that are not fields of the dataclass cls."""
     unknown = set(data) - {f.name for f in fields(cls)}
@@ -32,7 +41,11 @@ def reject_unknown_keys(cls: type, data: dict[str, Any]) -> None:
 
 @dataclass
 class RegistrationConfig:
-    """FF-LOGO parameters; defaults follow the paper (voxel 0.05 m, n=8 key points, radius 1.5 x d(p,S)_max)."""
+    """FF-LOGO parameters; defaults follow the paper (voxel 0.05 m, n=8 key points, radius 1.5 x d(p,S)_max).
+
+    voxel_size is the one scale knob: every length is a factor of it, and the three absolute lengths
+    (SCALED_LENGTHS) are None = follow voxel_size; read them resolved through the *_m properties.
+    """
 
     voxel_size: float = 0.05
     features: FeatureKind = "learned"  # the shipped network (MODEL.md); "fpfh" is about 2x faster per pair
@@ -44,11 +57,11 @@ class RegistrationConfig:
     # FF: features, matching, coarse pose
     # beyond the paper, the cross-modality front end (each measured in BENCHMARKS.md; 0/False = the paper's pipeline;
     # on 16 simulated benchmark pairs FF recall went from 2/16 (paper) to 10/16 with all three on):
-    source_max_range: float = 6.0  # drop source points farther than this from the sensor (stereo sigma_z grows ~z^2)
+    source_max_range: float | None = None  # (None: 120 x voxel = 6 m indoors) drop source points farther than this from the sensor (stereo sigma_z grows ~z^2)
     source_outlier_filter: bool = True  # statistical outlier removal on K^ (stereo flying pixels at depth edges)
     outlier_nb_neighbors: int = 20
     outlier_std_ratio: float = 2.0
-    feature_voxel_size: float = 0.1  # FF stage (features, matching, T_c) on this coarser grid; 0 = voxel_size
+    feature_voxel_size: float | None = None  # (None: 2 x voxel) FF stage (features, matching, T_c) on this grid; 0 = voxel_size
     fpfh_radius_factor: float = 5.0
     fpfh_max_nn: int = 100
     num_correspondences: int = 1000
@@ -63,6 +76,16 @@ class RegistrationConfig:
     lgr_num_seeds: int = 256  # local-to-global: hypotheses seeded by the best-scored correspondences
     lgr_group_size: int = 16  # correspondences per local hypothesis
     lgr_refine_iterations: int = 5
+    # beyond the paper: several coarse hypotheses, verified (coarse_method "multi"; verify.py)
+    coarse_hypotheses: int = 32  # distinct candidates scored: RANSAC's and the best local (lgr) ones
+    coarse_ransac_candidate: bool = True  # RANSAC's T_c is one of the candidates
+    distinct_rotation_deg: float = 5.0  # candidates closer than this and distinct_translation_factor x voxel merge
+    distinct_translation_factor: float = 3.0
+    coarse_score: ScoreKind = "fitness"  # coarse candidates scored on all of the FF-grid source, or its structure
+    hypothesis_score: ScoreKind = "structure"  # refined candidates: the source off its dominant plane, or all of it
+    hypothesis_distance_factor: float = 2.0  # a coarse candidate's score: source points within this x FF voxel
+    plane_distance_factor: float = 1.0  # dominant-plane inliers lie within this x voxel of the plane
+    refine_hypotheses: int = 3  # the best coarse candidates each refined (GO / LOGO), the best result kept
     # feature-coupled target set L~ (see pipeline module docstring)
     target_set: TargetSetKind = "coupled"
     feature_coupled_factor: float = 3.0  # L~ radius around inlier target points, x voxel_size (pipeline docstring)
@@ -90,7 +113,7 @@ class RegistrationConfig:
     min_patch_fitness: float = 0.2  # patch ICP fitness below this -> patch dropped (0 disables)
     patch_weighting: str = "fitness"  # fusion weight per patch: "fitness" (its ICP overlap) or "none" (paper)
     divergence_check: bool = True
-    divergence_max_translation: float = 0.25  # key point moved farther from its T_c position -> diverged
+    divergence_max_translation: float | None = None  # (None: 5 x voxel) key point moved farther from its T_c position -> diverged
     divergence_max_rotation_deg: float = 10.0
     logo_select: bool = True  # beyond the paper: T_f and each converged patch's T_key,n compete on global fitness on L^
     logo_polish: bool = True  # beyond the paper: one GO pass from LOGO's pose (local basin, then global accuracy)
@@ -99,6 +122,39 @@ class RegistrationConfig:
     device: str = "cpu"
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "RegistrationConfig":
+        """Config at a named scale (PRESETS: indoor 0.05 m, outdoor 0.3 m), other fields from overrides."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown preset {name!r}; use one of {sorted(PRESETS)}")
+        return cls(voxel_size=PRESETS[name], **overrides)
+
+    def _length(self, name: str) -> float:
+        """A SCALED_LENGTHS field: its explicit value, else factor x voxel_size."""
+        value = getattr(self, name)
+        return float(value) if value is not None else SCALED_LENGTHS[name] * self.voxel_size
+
+    @property
+    def source_max_range_m(self) -> float:
+        """Source range cap (m); 0 = off."""
+        return self._length("source_max_range")
+
+    @property
+    def feature_voxel_m(self) -> float:
+        """The FF stage's grid (m); at or below voxel_size the FF stage runs on K^ / L^."""
+        return self._length("feature_voxel_size")
+
+    @property
+    def divergence_max_translation_m(self) -> float:
+        """LOGO divergence limit on a key point's displacement (m)."""
+        return self._length("divergence_max_translation")
+
+    def at_feature_grid(self) -> "RegistrationConfig":
+        """This config with voxel_size = the FF grid (for the FF stage's features, matching and T_c)."""
+        if self.feature_voxel_m <= self.voxel_size:
+            return self
+        return replace(self, voxel_size=self.feature_voxel_m, feature_voxel_size=self.feature_voxel_m)
 
     @property
     def topk(self) -> int:

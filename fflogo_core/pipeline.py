@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import open3d as o3d
 
-from .coarse import estimate_coarse
+from .coarse import estimate_coarse, inlier_mask
 from .config import RegistrationConfig
 from .features import FeatureBackend, make_backend
 from .features.base import Cloud
@@ -25,6 +25,7 @@ from .geometry import ArrayLike, to_o3d
 from .matching import mutual_topk
 from .refine import RefineResult, fitness_of, refine
 from .sampling import coarser, filter_source, sample_for
+from .verify import scoring_source, select_hypothesis
 
 log = logging.getLogger(__name__)
 
@@ -91,11 +92,11 @@ def register(
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     K, L = _sample_pair(source, target, cfg, timings)
-    if cfg.source_max_range > 0.0 or cfg.source_outlier_filter:
+    if cfg.source_max_range_m > 0.0 or cfg.source_outlier_filter:
         t = time.perf_counter()
         K = filter_source(K, cfg)
         timings["source_filter"] = time.perf_counter() - t
-    ff_cfg = replace(cfg, voxel_size=cfg.feature_voxel_size) if cfg.feature_voxel_size > cfg.voxel_size else cfg
+    ff_cfg = cfg.at_feature_grid()
     t = time.perf_counter()
     K_f, L_f = coarser(K, cfg), coarser(L, cfg)
     feats_s, feats_t = (backend or make_backend(ff_cfg)).describe_pair(K_f, L_f)
@@ -110,13 +111,24 @@ def register(
     timings["matching"] = time.perf_counter() - t
     t = time.perf_counter()
     src_m, dst_m = feats_s.points[sel_s][corr.source_idx], feats_t.points[sel_t][corr.target_idx]
-    coarse = estimate_coarse(src_m, dst_m, ff_cfg)
+    multi = cfg.coarse_method == "multi"
+    coarse = estimate_coarse(src_m, dst_m, ff_cfg, scoring_source(K_f, ff_cfg, cfg.coarse_score) if multi else None, L_f if multi else None)
     timings["coarse"] = time.perf_counter() - t
+    hyps = coarse.hypotheses[: max(1, cfg.refine_hypotheses)] if cfg.refine != "none" else [coarse.transformation]
     t = time.perf_counter()
-    L_tilde = feature_coupled_target(L, dst_m[coarse.inliers], cfg)
+    score_K = scoring_source(K, cfg) if cfg.refine != "none" else K
+    threshold = ff_cfg.coarse_inlier_factor * ff_cfg.voxel_size
+    couplings = [feature_coupled_target(L, dst_m[inlier_mask(T_h, src_m, dst_m, threshold)], cfg) for T_h in hyps]
     timings["coupling"] = time.perf_counter() - t
     t = time.perf_counter()
-    refined = refine(K, L_tilde, coarse.transformation, cfg, score_target=L)
+    outcomes = [refine(K, L_h, T_h, cfg, score_target=L, score_source=score_K) for T_h, L_h in zip(hyps, couplings)]
+    best = 0
+    if len(outcomes) > 1:  # each coarse hypothesis refined; the best on the same score as the hypotheses
+        best, _ = select_hypothesis(score_K, L, [o.transformation for o in outcomes],
+                                    cfg.fitness_distance_factor * cfg.voxel_size)
+    refined, L_tilde = outcomes[best], couplings[best]
+    if best > 0:
+        refined.method += f"@h{best}"
     timings["refine"] = time.perf_counter() - t
     result = _result(K, L, refined, coarse.transformation, len(corr), cfg, timings, t_all)
     result.num_inliers = coarse.num_inliers
@@ -159,7 +171,7 @@ def refine_from(
     t_all = time.perf_counter()
     K, L = _sample_pair(source, target, cfg, timings)
     t = time.perf_counter()
-    refined = refine(K, L, T_init, cfg)
+    refined = refine(K, L, T_init, cfg, score_source=scoring_source(K, cfg))
     timings["refine"] = time.perf_counter() - t
     result = _result(K, L, refined, T_init, 0, cfg, timings, t_all)
     result.num_coupled_target = len(L.points)

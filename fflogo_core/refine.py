@@ -11,6 +11,7 @@ from .features.base import Cloud
 from .fusion import fuse_local_transforms
 from .geometry import invert, rotation_error_deg, to_o3d, transform_points
 from .keyregions import key_regions
+from .verify import select_hypothesis
 
 log = logging.getLogger(__name__)
 
@@ -159,7 +160,7 @@ def refine_patch(
         weight = 0.0 if config.degeneracy_action == "drop" else ratio / config.degeneracy_eig_ratio
     if config.divergence_check and weight > 0.0:
         rot, disp = delta_from(res.transformation, T_init, keypoint)
-        if rot > config.divergence_max_rotation_deg or disp > config.divergence_max_translation:
+        if rot > config.divergence_max_rotation_deg or disp > config.divergence_max_translation_m:
             status, weight = "diverged", 0.0
     if config.patch_weighting == "fitness":
         weight *= res.fitness
@@ -172,30 +173,15 @@ def fitness_of(source: Cloud, target: Cloud, T: np.ndarray, distance: float) -> 
     return float(res.fitness), float(res.inlier_rmse)
 
 
-def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray], distance: float) -> tuple[int, list[float]]:
-    """Index of the candidate with the highest global fitness of source against target (first on ties), and all scores."""
-    if not candidates:
-        raise ValueError("hypothesis selection needs at least one candidate")
-    if len(target.points) == 0 or len(source.points) == 0:
-        return 0, [0.0] * len(candidates)
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(target.points, dtype=np.float64)))
-    nns.knn_index()  # one tree for every candidate (evaluate_registration would rebuild it per call)
-    scores = []
-    for T in candidates:
-        moved = np.ascontiguousarray(transform_points(T, source.points), dtype=np.float64)
-        d2 = nns.knn_search(o3d.core.Tensor(moved), 1)[1].numpy()[:, 0]
-        scores.append(float((d2 < distance * distance).mean()))  # strict, as evaluate_registration's radius search
-    return int(np.argmax(scores)), scores
-
-
 def refine_logo(
     source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig",  # noqa: F821
-    score_target: Cloud | None = None,
+    score_target: Cloud | None = None, score_source: Cloud | None = None,
 ) -> RefineResult:
     """LOGO: n FPS key regions of K^, point-to-plane ICP of each against L~ from T_init, fusion of the key points.
 
     With config.logo_select the fused T_f competes with every converged patch's own T_key,n (local hypotheses) on
-    global fitness against score_target (L^; default target) and the best one wins; logo_polish adds a GO pass.
+    global fitness of score_source (default source) against score_target (L^; default target) and the best one
+    wins; logo_polish adds a GO pass.
     """
     regions = key_regions(source.points, config.num_keypoints, config.patch_radius_factor)
     tgt_pcd = to_o3d(target.points, target.normals)
@@ -224,7 +210,7 @@ def refine_logo(
     best = 0
     if len(candidates) > 1:
         distance = config.fitness_distance_factor * config.voxel_size
-        best, scores = select_hypothesis(source, score_target or target, candidates, distance)
+        best, scores = select_hypothesis(score_source or source, score_target or target, candidates, distance)
         log.debug("LOGO hypotheses: %s -> %s", np.round(scores, 3).tolist(), labels[best])
     T, method = candidates[best], labels[best]
     if config.logo_polish:
@@ -238,11 +224,11 @@ _HYPOTHESIS_STATUSES = ("ok", "diverged")
 
 def refine(
     source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig",  # noqa: F821
-    score_target: Cloud | None = None,
+    score_target: Cloud | None = None, score_source: Cloud | None = None,
 ) -> RefineResult:
-    """Refine T_init with config.refine: logo, go, or none (returns T_init); score_target is LOGO's selection set."""
+    """Refine T_init with config.refine: logo, go, or none (returns T_init); score_* are LOGO's selection sets."""
     if config.refine == "logo":
-        return refine_logo(source, target, T_init, config, score_target)
+        return refine_logo(source, target, T_init, config, score_target, score_source)
     if config.refine == "go":
         return refine_go(source, target, T_init, config)
     if config.refine == "none":

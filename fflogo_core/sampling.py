@@ -69,8 +69,8 @@ def isopycnic_sample(
 def filter_source(cloud: Cloud, config: "RegistrationConfig") -> Cloud:  # noqa: F821
     """Cross-modality source filter: range cap (sensor at the origin) and statistical outlier removal, per config."""
     keep = np.ones(len(cloud.points), dtype=bool)
-    if config.source_max_range > 0.0:
-        keep &= np.linalg.norm(cloud.points, axis=1) <= config.source_max_range
+    if config.source_max_range_m > 0.0:
+        keep &= np.linalg.norm(cloud.points, axis=1) <= config.source_max_range_m
     if config.source_outlier_filter and keep.sum() > config.outlier_nb_neighbors:
         idx = np.flatnonzero(keep)
         _, inl = to_o3d(cloud.points[idx]).remove_statistical_outlier(config.outlier_nb_neighbors, config.outlier_std_ratio)
@@ -83,10 +83,10 @@ def filter_source(cloud: Cloud, config: "RegistrationConfig") -> Cloud:  # noqa:
 
 
 def coarser(cloud: Cloud, config: "RegistrationConfig") -> Cloud:  # noqa: F821
-    """The cloud on the FF stage's grid (config.feature_voxel_size), with normals at that scale; itself when 0."""
-    if config.feature_voxel_size <= config.voxel_size:
+    """The cloud on the FF stage's grid (config.feature_voxel_m), with normals at that scale; itself when 0."""
+    if config.feature_voxel_m <= config.voxel_size:
         return cloud
-    return isopycnic_sample(cloud.points, config.feature_voxel_size, config.normal_radius_factor, config.normal_max_nn,
+    return isopycnic_sample(cloud.points, config.feature_voxel_m, config.normal_radius_factor, config.normal_max_nn,
                             config.min_points, "feature grid")
 
 

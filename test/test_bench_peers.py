@@ -8,12 +8,13 @@ import open3d as o3d
 import pytest
 
 from fflogo_core.bench import peers
-from fflogo_core.bench.methods import all_methods
-from fflogo_core.geometry import random_rigid, registration_errors, transform_points
+from fflogo_core.bench.methods import all_methods, resolve
+from fflogo_core.geometry import random_rigid, registration_errors, transform_points, xyz_rpy_to_matrix
 
 VOXEL = 0.08
 HAS_PROBREG = importlib.util.find_spec("probreg") is not None
 HAS_SMALL_GICP = importlib.util.find_spec("small_gicp") is not None
+HAS_KISS_MATCHER = importlib.util.find_spec("kiss_matcher") is not None
 
 
 @pytest.fixture(scope="module")
@@ -37,13 +38,18 @@ def _check(T: np.ndarray) -> None:
     np.testing.assert_allclose(T[3], [0, 0, 0, 1], atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["icp", "fpfh_ransac", "fpfh_ransac_icp", "fgr"])
-def test_open3d_peers(pair: tuple, name: str) -> None:
+def _check_recovers(name: str, pair: tuple, max_deg: float = 5.0, max_m: float = 0.1) -> None:
+    """Peer `name` (seed 0) returns a rigid 4x4 within max_deg and max_m of the pair's ground truth."""
     src, tgt, T_gt = pair
     T = getattr(peers, name)(src, tgt, 0, VOXEL)
     _check(T)
     re, te = registration_errors(T, T_gt)
-    assert re < 5.0 and te < 0.1, (name, re, te)
+    assert re < max_deg and te < max_m, (name, re, te)
+
+
+@pytest.mark.parametrize("name", ["icp", "fpfh_ransac", "fpfh_ransac_icp", "fgr"])
+def test_open3d_peers(pair: tuple, name: str) -> None:
+    _check_recovers(name, pair)
 
 
 @pytest.mark.skipif(not HAS_PROBREG, reason="probreg is not installed in this environment")
@@ -55,11 +61,7 @@ def test_probreg_peers(pair: tuple, name: str) -> None:
 
 @pytest.mark.skipif(not HAS_SMALL_GICP, reason="small_gicp is not installed in this environment")
 def test_small_gicp_peer(pair: tuple) -> None:
-    src, tgt, T_gt = pair
-    T = peers.gicp(src, tgt, 0, VOXEL)
-    _check(T)
-    re, te = registration_errors(T, T_gt)
-    assert re < 5.0 and te < 0.1
+    _check_recovers("gicp", pair)
 
 
 def test_ransac_is_reproducible_per_seed(pair: tuple) -> None:
@@ -76,3 +78,89 @@ def test_our_methods_return_4x4(pair: tuple) -> None:
     out = all_methods()["fflogo-fpfh"].run(src, tgt, 0, VOXEL)
     _check(out.transformation)
     assert out.timings, "our methods report per-stage timings"
+
+
+@pytest.fixture(scope="module")
+def room() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A room corner with boxes, a pillar and a ball (6.4k points), and a copy turned 120 degrees and moved 0.5 m."""
+    o3d.utility.random.seed(11)
+    mesh = o3d.geometry.TriangleMesh
+    parts = [mesh.create_box(4.0, 3.0, 0.02), mesh.create_box(4.0, 0.02, 1.5), mesh.create_box(0.02, 3.0, 1.5),
+             mesh.create_box(0.6, 0.4, 0.8).translate([0.5, 0.6, 0.0]),
+             mesh.create_box(1.2, 0.5, 0.4).translate([2.2, 1.8, 0.0]),
+             mesh.create_cylinder(0.15, 1.0).translate([3.0, 0.7, 0.5]),
+             mesh.create_sphere(0.3).translate([1.4, 2.2, 0.3])]
+    src = np.vstack([np.asarray(m.sample_points_uniformly(max(200, int(120 * m.get_surface_area()))).points)
+                     for m in parts])
+    T = xyz_rpy_to_matrix((0.4, -0.3, 0.05), (0.02, -0.03, np.radians(120.0)))
+    tgt = transform_points(T, src) + np.random.default_rng(3).normal(0.0, 0.003, src.shape)
+    return src, tgt, T
+
+
+@pytest.mark.skipif(not HAS_KISS_MATCHER, reason="kiss-matcher is not installed in this environment")
+def test_kiss_matcher_recovers_a_large_motion(room: tuple) -> None:
+    _check_recovers("kiss_matcher", room, 3.0, 0.08)  # not seedable: 0.3-0.5 deg, 2-3 cm over 30 calls
+
+
+@pytest.mark.skipif(not HAS_KISS_MATCHER, reason="kiss-matcher is not installed in this environment")
+def test_kiss_matcher_refuses_a_cloud_it_would_crash_on(room: tuple) -> None:
+    sparse = np.random.default_rng(0).uniform(0.0, 3.0, (30, 3))  # no point has a neighbour within 3 x voxel
+    with pytest.raises(ValueError, match="too sparse"):
+        peers.kiss_matcher(sparse, room[1], 0, VOXEL)
+
+
+def test_icp_polish_improves_a_perturbed_pose(pair: tuple) -> None:
+    src, tgt, T_gt = pair
+    T0 = xyz_rpy_to_matrix((0.02, -0.02, 0.01), np.radians([1.0, -1.0, 1.5])) @ T_gt
+    T = peers.icp_polish(src, tgt, T0, VOXEL)
+    _check(T)
+    (re0, te0), (re, te) = registration_errors(T0, T_gt), registration_errors(T, T_gt)
+    assert re < 0.5 * re0 and te < 0.5 * te0 and re < 0.5 and te < 0.01, (re0, te0, re, te)
+
+
+def test_ransac_icp_keeps_its_behaviour(pair: tuple) -> None:
+    src, tgt, _ = pair
+    out = all_methods()["ransac-icp"].run(src, tgt, 5, VOXEL)
+    np.testing.assert_allclose(out.transformation, peers.fpfh_ransac_icp(src, tgt, 5, VOXEL), atol=1e-6)
+
+
+def test_icp_rows_follow_every_global_peer() -> None:
+    methods = all_methods()
+    for base in ("ransac", "fgr", "kiss-matcher", "filterreg", "gmmreg", "gicp"):
+        polished = methods[f"{base}-icp"]
+        assert polished.label.endswith("+ ICP (Open3D)") and polished.randomised == methods[base].randomised
+        assert polished.optional == (base in ("filterreg", "gmmreg"))
+    assert methods["fgr-icp"].label == "FGR + ICP (Open3D)"
+    assert {"fgr-icp", "kiss-matcher-icp", "gicp-icp"} <= {m.name for m in resolve(["default"])}
+
+
+def test_icp_row_reuses_the_memoised_base_run(pair: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
+    src, tgt, T_gt = pair
+    calls: list[int] = []
+
+    def fake_fgr(source: np.ndarray, target: np.ndarray, seed: int, voxel: float) -> np.ndarray:
+        calls.append(seed)
+        return xyz_rpy_to_matrix((0.01, 0.0, 0.0), (0.0, 0.0, 0.01)) @ T_gt
+
+    monkeypatch.setattr(peers, "fgr", fake_fgr)
+    peers.clear_memo()
+    methods = all_methods()
+    base = methods["fgr"].run(src, tgt, 1, VOXEL)
+    first = methods["fgr-icp"].run(src, tgt, 1, VOXEL)
+    assert calls == [1] and first.extra == {"base_cached": True}
+    assert set(first.timings) == {"base_s", "polish_s"} and first.timings["base_s"] > 0.0
+    np.testing.assert_allclose(first.transformation, peers.icp_polish(src, tgt, base.transformation, VOXEL), atol=1e-6)
+    other = methods["fgr-icp"].run(src, tgt, 2, VOXEL)  # another seed: the base runs inside the +ICP row
+    assert calls == [1, 2] and other.extra == {"base_cached": False}
+    methods["fgr-icp"].run(src, tgt[::-1].copy(), 2, VOXEL)  # other clouds: no reuse
+    assert calls == [1, 2, 2]
+
+
+def test_memo_is_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(peers, "MEMO_SIZE", 3)
+    peers.clear_memo()
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    for seed in range(5):
+        peers.run_base("id", lambda s, t, seed, voxel: np.eye(4), pts, pts, seed, VOXEL)
+    assert len(peers._MEMO) == 3 and min(key[1] for key in peers._MEMO) == 2
+    peers.clear_memo()

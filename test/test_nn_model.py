@@ -164,4 +164,4 @@ def test_shipped_weights_load():
     from fflogo_core.config import RegistrationConfig
 
     # trained on the clouds the FF stage describes: front end on, the FF grid of the default config
-    assert net.prep.voxel_size == RegistrationConfig().feature_voxel_size and net.prep.frontend and not net.training
+    assert net.prep.voxel_size == RegistrationConfig().feature_voxel_m and net.prep.frontend and not net.training

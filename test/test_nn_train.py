@@ -51,11 +51,11 @@ def test_training_clouds_are_what_the_pipeline_ff_stage_sees():
     prep = PrepareConfig(voxel_size=0.1, max_superpoints=64)
     src, tgt = frontend_clouds(raw, prep)
     cfg = RegistrationConfig()
-    assert np.linalg.norm(src.points, axis=1).max() <= cfg.source_max_range
+    assert np.linalg.norm(src.points, axis=1).max() <= cfg.source_max_range_m
     assert len(src.points) < len(frontend_clouds(raw, PrepareConfig(voxel_size=0.05))[0].points)
     ex = build_example(raw, prep, LossConfig())
     assert len(ex.src.points) == len(src.points)  # under max_points: no crop
-    radius = cfg.fpfh_radius_factor * cfg.feature_voxel_size
+    radius = cfg.fpfh_radius_factor * cfg.feature_voxel_m
     assert ex.src.fpfh.shape[1] == 33 * len(prep.fpfh_radius_factors) == 99
     np.testing.assert_allclose(ex.src.fpfh[:, :33] * 100.0, compute_fpfh(src, radius, cfg.fpfh_max_nn), atol=1e-6)
     for i, f in enumerate(prep.fpfh_radius_factors):  # multi-scale input: one Open3D FPFH per radius

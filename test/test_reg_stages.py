@@ -11,7 +11,8 @@ from fflogo_core.fusion import fuse_local_transforms
 from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
 from fflogo_core.keyregions import farthest_point_sampling, key_regions
 from fflogo_core.matching import gaussian_correlation, mutual_topk, normalize_features
-from fflogo_core.refine import fitness_of, point_to_plane_eig_ratio, refine_logo, select_hypothesis
+from fflogo_core.refine import fitness_of, point_to_plane_eig_ratio, refine_logo
+from fflogo_core.verify import select_hypothesis
 from fflogo_core.sampling import isopycnic_sample
 from scipy.spatial.transform import Rotation
 from test_reg_helpers import sample_surface, scene_mesh

@@ -15,24 +15,31 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import LAYOUTS, list_pairs
+from .data import LAYOUTS, PairRef
 from .methods import all_methods, resolve
+from .metrics import Thresholds
 from .report import write_report
 from .runner import RunConfig, run_benchmark
+from .sets import detect, set_refs, unique_names
 
 log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of `fflogo bench`."""
-    parser.add_argument("dataset", type=Path, help="dataset root (or the pair folder for real-npy)")
-    parser.add_argument("--layout", choices=LAYOUTS, default="3dcsr", help="dataset layout (default 3dcsr)")
+    parser.add_argument("dataset", type=Path, nargs="+",
+                        help="dataset roots (or the pair folder for real-npy); each is reported on its own")
+    parser.add_argument("--layout", choices=("auto",) + LAYOUTS, default="auto",
+                        help="dataset layout (default auto: KITTI-SL and real-npy detected, else 3dcsr)")
+    parser.add_argument("--motions", type=int, default=4,
+                        help="random rigid source motions per KITTI-SL scene (17 scenes x 4 = 68 pairs)")
     parser.add_argument("--methods", nargs="+", default=None,
                         help="method names or groups (default, all, peers, ours); comma-separated also accepted")
     parser.add_argument("--runs", type=int, default=1, help="seeds per randomised method (paper: 10)")
-    parser.add_argument("--limit", type=int, default=None, help="N pairs, evenly spaced over the sorted list")
+    parser.add_argument("--limit", type=int, default=None, help="N pairs per set, evenly spaced over its sorted list")
     parser.add_argument("--workers", type=int, default=1, help="process-pool workers, one pair per task")
-    parser.add_argument("--voxel", type=float, default=0.05, help="voxel size passed to every method (m)")
+    parser.add_argument("--voxel", type=float, default=0.05,
+                        help="voxel size passed to every method (m); KITTI-SL sets use the outdoor 0.3 m")
     parser.add_argument("--seed", type=int, default=0, help="base seed")
     parser.add_argument("--timeout", type=float, default=0.0, help="seconds per method call, 0 = none")
     parser.add_argument("--method-timeout", action="append", default=[], metavar="NAME=SECONDS",
@@ -92,6 +99,22 @@ def _method_timeouts(items: list[str]) -> dict[str, float]:
     return out
 
 
+def _limited(refs: list[PairRef], limit: int | None) -> list[PairRef]:
+    """At most limit refs, evenly spaced over the list (all when limit is None)."""
+    if limit is None or limit >= len(refs):
+        return refs
+    return [refs[i] for i in np.linspace(0, len(refs) - 1, limit).round().astype(int)]
+
+
+def _set_thresholds(out: Path) -> dict[str, list[Thresholds]]:
+    """{set: thresholds} from a run's run.json (empty when absent: every set at the paper's thresholds)."""
+    path = out / "run.json"
+    if not path.is_file():
+        return {}
+    sets = json.loads(path.read_text()).get("sets", [])
+    return {s["name"]: [Thresholds(float(a), float(b)) for a, b in s["thresholds"]] for s in sets}
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and write results.csv, results.md, results.png and run.json under --out."""
     names = [n for item in (args.methods or []) for n in item.split(",") if n] or None
@@ -110,17 +133,18 @@ def run(args: argparse.Namespace) -> int:
     command = "fflogo " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     header = f"Command: `{command}`"
     if not args.report_only:
-        refs = list_pairs(args.dataset, args.layout)
-        if args.limit is not None and args.limit < len(refs):
-            refs = [refs[i] for i in np.linspace(0, len(refs) - 1, args.limit).round().astype(int)]
+        sets = unique_names([detect(d, args.layout, args.voxel, args.motions) for d in args.dataset])
+        refs = [r for s in sets for r in _limited(set_refs(s), args.limit)]
         limits = _method_timeouts(args.method_timeout)
         unknown = sorted(set(limits) - {m.name for m in methods})
         if unknown:
             raise ValueError(f"--method-timeout names methods not in this run: {unknown}")
         cfg = RunConfig(voxel=args.voxel, runs=args.runs, seed=args.seed, workers=args.workers,
                         timeout_s=args.timeout, method_timeouts=limits,
-                        progress=not args.no_progress, weights_path=args.weights)
-        info = {"command": command, "dataset": str(args.dataset), "layout": args.layout, "pairs": len(refs),
+                        progress=not args.no_progress, weights_path=args.weights,
+                        set_thresholds={s.name: s.thresholds[0] for s in sets})
+        info = {"command": command, "datasets": [str(d) for d in args.dataset], "sets": [s.to_dict() for s in sets],
+                "layout": args.layout, "pairs": len(refs),
                 "methods": [m.name for m in methods], "config": {k: v for k, v in vars(cfg).items()
                                                                  if k != "thresholds"},
                 "versions": _versions(), "machine": _machine(), "git_commit": _git_commit(),
@@ -137,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"no results.csv in {out}")
     elif (out / "run.json").is_file():  # the table names the command that produced the rows
         header = f"Command: `{json.loads((out / 'run.json').read_text()).get('command', command)}`"
-    md, png, _ = write_report(csv_path, out, [m.name for m in methods], labels, header)
+    md, png, _ = write_report(csv_path, out, [m.name for m in methods], labels, header, _set_thresholds(out))
     print(md.read_text())
     print(f"wrote {csv_path}, {md}, {png}")
     return 0

@@ -1,21 +1,27 @@
-"""Benchmark pair sources: 3DCSR layout, 3DMatch layout and a real-npy folder, all read lazily per pair."""
+"""Benchmark pair sources: 3DCSR layout, KITTI-SL (3DCSR + random source motions), 3DMatch layout and a real-npy
+folder, all read lazily per pair."""
 from __future__ import annotations
 
 import csv
 import importlib
 import logging
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..geometry import invert
+from ..geometry import invert, random_rigid, transform_points
 from ..io import read_cloud
 
 log = logging.getLogger(__name__)
 
-LAYOUTS = ("3dcsr", "3dmatch", "real-npy")
+LAYOUTS = ("3dcsr", "kitti-sl", "3dmatch", "real-npy")
+# KITTI-SL stores both clouds in their sensors' frames (T_gt is near a fixed axis swap), so every pair is registered
+# under R random rigid motions of the source: rotation about a uniform axis by up to 180 deg, translation up to 5 m
+MOTION_MAX_ROTATION_DEG = 180.0
+MOTION_MAX_TRANSLATION_M = 5.0
 
 
 @dataclass
@@ -38,6 +44,9 @@ class PairRef:
     location: str  # 3dcsr: pair folder; 3dmatch: dataset root + index; real-npy: folder
     index: int = 0
     meta: tuple[tuple[str, str], ...] = ()
+    motion: int = -1  # >= 0: index of the random rigid motion applied to the source (seeded by name and index)
+    set: str = ""  # the benchmark set (sets.py) the pair belongs to
+    voxel: float = 0.0  # the set's voxel; 0 = the run's
 
 
 def _csr_pair_dirs(root: Path) -> list[Path]:
@@ -58,11 +67,29 @@ def _csr_meta(root: Path) -> dict[str, dict[str, str]]:
     return {f"{row['scene']}/{row['pair']}": row for row in rows}
 
 
-def list_pairs(root: str | Path, layout: str = "3dcsr") -> list[PairRef]:
-    """Pair references of a dataset in one of LAYOUTS."""
+def motion_transform(name: str, index: int) -> np.ndarray:
+    """The index-th random rigid motion of pair `name` (fixed seed from the name, so every run and method agree)."""
+    rng = np.random.default_rng(np.random.SeedSequence([zlib.crc32(name.encode()), int(index), 7]))
+    return random_rigid(rng, MOTION_MAX_ROTATION_DEG, MOTION_MAX_TRANSLATION_M)
+
+
+def motion_key(ref: PairRef) -> str:
+    """The name a pair's motions are seeded by: `<scene>/<pair>` of its folder (independent of the set's name)."""
+    folder = Path(ref.location)
+    return f"{folder.parent.name}/{folder.name}"
+
+
+def list_pairs(root: str | Path, layout: str = "3dcsr", motions: int = 4) -> list[PairRef]:
+    """Pair references of a dataset in one of LAYOUTS (kitti-sl: `motions` moved copies of each pair)."""
     root = Path(root)
     if not root.exists():
         raise FileNotFoundError(f"dataset not found: {root}")
+    if layout == "kitti-sl":
+        if motions < 1:
+            raise ValueError(f"kitti-sl needs at least one motion per pair, got {motions}")
+        base = list_pairs(root, "3dcsr")
+        return [PairRef("3dcsr", f"{r.name}/m{k}", r.location, meta=r.meta, motion=k) for r in base
+                for k in range(motions)]
     if layout == "3dcsr":
         dirs = _csr_pair_dirs(root)
         if not dirs:
@@ -114,7 +141,18 @@ def _load_csr(ref: PairRef) -> BenchPair:
 
 
 def load_pair(ref: PairRef) -> BenchPair:
-    """Read the clouds and ground truth of one pair."""
+    """Read the clouds and ground truth of one pair (and apply its source motion, if any)."""
+    pair = _load(ref)
+    if ref.motion < 0:
+        return pair
+    M = motion_transform(motion_key(ref), ref.motion)
+    pair.meta["motion"] = ref.motion
+    return BenchPair(pair.name, transform_points(M, pair.source), pair.target, pair.T_source_to_target @ invert(M),
+                     pair.meta)
+
+
+def _load(ref: PairRef) -> BenchPair:
+    """Read the clouds and ground truth of one pair as stored."""
     if ref.layout == "3dcsr":
         return _load_csr(ref)
     if ref.layout == "3dmatch":

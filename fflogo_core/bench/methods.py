@@ -97,18 +97,34 @@ def feature_backends(weights_path: str | None = None) -> list[str]:
     return names
 
 
+def _global_peer(name: str, label: str, randomised: bool, fn: PeerFn, icp_optional: bool = False) -> list[Method]:
+    """A global peer (its runs memoised) and its '<name>-icp' row: the memoised result + `peers.icp_polish`."""
+
+    def base(source: np.ndarray, target: np.ndarray, seed: int, voxel: float) -> MethodOutput:
+        return MethodOutput(peers.run_base(name, fn, source, target, seed, voxel)[0])
+
+    def polished(source: np.ndarray, target: np.ndarray, seed: int, voxel: float) -> MethodOutput:
+        T, timings, reused = peers.polish_peer(name, fn, source, target, seed, voxel)
+        return MethodOutput(T, timings, {"base_cached": reused})
+
+    base.__doc__, polished.__doc__ = fn.__doc__, f"{fn.__doc__} Then peers.icp_polish."
+    icp_label = f"{label.removesuffix(' (Open3D)')} + ICP (Open3D)"
+    return [Method(name, label, randomised, base),
+            Method(f"{name}-icp", icp_label, randomised, polished, optional=icp_optional)]
+
+
 def _peer_methods() -> list[Method]:
-    """The peers, in the table's order."""
+    """The peers, in the table's order; each global peer is followed by its '+ICP' row."""
     return [
         Method("icp", "ICP (Open3D, point-to-point)", False, _wrap(peers.icp)),
-        Method("ransac", "FPFH + RANSAC (Open3D)", True, _wrap(peers.fpfh_ransac)),
-        Method("ransac-icp", "FPFH + RANSAC + ICP (Open3D)", True, _wrap(peers.fpfh_ransac_icp)),
-        Method("fgr", "FGR (Open3D)", True, _wrap(peers.fgr)),
-        Method("filterreg", "FilterReg (probreg)", False, _wrap(peers.filterreg)),
-        Method("gmmreg", "GMMReg (probreg)", False, _wrap(peers.gmmreg)),
+        *_global_peer("ransac", "FPFH + RANSAC (Open3D)", True, peers.fpfh_ransac),
+        *_global_peer("fgr", "FGR (Open3D)", True, peers.fgr),
+        *_global_peer("kiss-matcher", "KISS-Matcher", True, peers.kiss_matcher),
+        *_global_peer("filterreg", "FilterReg (probreg)", False, peers.filterreg, icp_optional=True),
+        *_global_peer("gmmreg", "GMMReg (probreg)", False, peers.gmmreg, icp_optional=True),
         Method("gmmtree", "GMMTree (probreg)", False, _wrap(peers.gmmtree), optional=True),
         Method("cpd", "CPD rigid (probreg)", False, _wrap(peers.cpd), optional=True),
-        Method("gicp", "GICP (small_gicp)", False, _wrap(peers.gicp)),
+        *_global_peer("gicp", "GICP (small_gicp)", False, peers.gicp),
     ]
 
 

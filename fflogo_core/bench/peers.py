@@ -7,7 +7,9 @@ Settings (all lengths are factors of `voxel`, as in the Open3D global-registrati
 - FPFH + RANSAC: `registration_ransac_based_on_feature_matching`, mutual filter on, distance 1.5 x voxel,
   point-to-point without scaling, ransac_n 3, edge-length checker 0.9 + distance checker, 100000 iterations,
   confidence 0.999 (the tutorial's `execute_global_registration`).
-- + ICP refinement: the tutorial's `refine_registration`: point-to-plane ICP on the input clouds, distance 0.4 x voxel.
+- + ICP refinement (`icp_polish`, the "+ICP" rows of every global peer): the tutorial's `refine_registration`:
+  point-to-plane ICP on the input clouds (normals radius 2 x voxel, max_nn 30), distance 0.4 x voxel, from the peer's
+  estimate; Open3D's default convergence criteria.
 - FGR: `registration_fgr_based_on_feature_matching`, maximum_correspondence_distance 0.5 x voxel.
 - ICP from identity: point-to-point on the voxelised clouds; the ICP tutorial's 0.02 m threshold belongs to its
   3DMatch demo fragments, so we use 2 x voxel and the tutorial's longer run (max_iteration 2000).
@@ -15,20 +17,36 @@ Settings (all lengths are factors of `voxel`, as in the Open3D global-registrati
   down-sample first); CPD rigid with `update_scale=False` since the benchmark is rigid.
 - small_gicp: `small_gicp.align(target, source, registration_type="GICP", downsampling_resolution=voxel)`,
   other arguments at their defaults (max_correspondence_distance 1.0, 20 iterations, 1 thread).
+- KISS-Matcher (kiss-matcher 1.0.2): its example's call `KISSMatcher(KISSMatcherConfig(voxel)).estimate(src, tgt)` on
+  the input clouds, every other setting at its default (own voxel sampling on, Quatro off, thr_linearity 1.0,
+  num_max_corr 5000, normal 3 x voxel, FasterPFH 5 x voxel, ROBIN noise bound 1 x voxel, GNC noise bound 0.75 x voxel,
+  noise-bound clamping on). It takes no seed: it samples correspondences with `std::random_device` once more than
+  num_max_corr survive and runs TBB/OpenMP-parallel stages, so repeated calls can differ; it is a randomised method.
+  Guard (not a setting): a cloud with under 10 voxelised points that have 2 neighbours within its normal radius is
+  refused with ValueError, since KISS-Matcher 1.0.2 segfaults when FasterPFH finds no features.
+
+"+ICP" rows reuse the base peer's result when this process has just computed it (same peer, seed, voxel and clouds):
+`run_base` stores every base run in a small bounded memo, `polish_peer` reads it and reports the base run's seconds.
 """
 from __future__ import annotations
 
+import hashlib
 import logging
+import time
+from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from ..geometry import as_points, finite_points, make_transform, to_o3d
 
 log = logging.getLogger(__name__)
 reg = o3d.pipelines.registration
+
+PeerFn = Callable[[np.ndarray, np.ndarray, int, float], np.ndarray]
 
 
 @dataclass
@@ -108,17 +126,22 @@ def fpfh_ransac(source: np.ndarray, target: np.ndarray, seed: int, voxel: float,
     return _ransac(*_prepare(source, target, voxel, cfg), seed, voxel, cfg)
 
 
-def fpfh_ransac_icp(source: np.ndarray, target: np.ndarray, seed: int, voxel: float,
-                    cfg: PeerConfig = DEFAULT) -> np.ndarray:
-    """FPFH + RANSAC, then the tutorial's point-to-plane ICP refinement on the input clouds."""
-    T0 = _ransac(*_prepare(source, target, voxel, cfg), seed, voxel, cfg)
+def icp_polish(source: np.ndarray, target: np.ndarray, T0: np.ndarray, voxel: float,
+               cfg: PeerConfig = DEFAULT) -> np.ndarray:
+    """The tutorial's `refine_registration`: point-to-plane ICP from T0 on the input clouds with normals."""
     src, tgt = to_o3d(_clean(source)), to_o3d(_clean(target))
     search = o3d.geometry.KDTreeSearchParamHybrid(radius=voxel * cfg.normal_radius_factor, max_nn=cfg.normal_max_nn)
     src.estimate_normals(search)
     tgt.estimate_normals(search)
-    res = reg.registration_icp(src, tgt, voxel * cfg.refine_distance_factor, T0,
+    res = reg.registration_icp(src, tgt, voxel * cfg.refine_distance_factor, np.asarray(T0, dtype=np.float64),
                                reg.TransformationEstimationPointToPlane())
     return np.asarray(res.transformation, dtype=np.float64)
+
+
+def fpfh_ransac_icp(source: np.ndarray, target: np.ndarray, seed: int, voxel: float,
+                    cfg: PeerConfig = DEFAULT) -> np.ndarray:
+    """FPFH + RANSAC, then the tutorial's point-to-plane ICP refinement on the input clouds."""
+    return icp_polish(source, target, fpfh_ransac(source, target, seed, voxel, cfg), voxel, cfg)
 
 
 def fgr(source: np.ndarray, target: np.ndarray, seed: int, voxel: float, cfg: PeerConfig = DEFAULT) -> np.ndarray:
@@ -187,3 +210,81 @@ def gicp(source: np.ndarray, target: np.ndarray, seed: int, voxel: float, cfg: P
     res = small_gicp.align(_clean(target), _clean(source), registration_type="GICP", downsampling_resolution=voxel,
                            num_threads=cfg.gicp_num_threads)
     return np.asarray(res.T_target_source, dtype=np.float64)
+
+
+KISS_MIN_FEATURE_POINTS = 10  # fewer: refuse the cloud, as KISS-Matcher segfaults when FasterPFH finds no features
+
+
+def _has_normals(points: np.ndarray, voxel: float, radius: float, need: int) -> bool:
+    """Whether `need` voxelised points have 2 neighbours within `radius` (FasterPFH needs 3 points for a normal)."""
+    pts = _voxel_points(points, voxel)
+    if len(pts) < need:
+        return False
+    tree = cKDTree(pts)
+    for query in (pts[::max(1, len(pts) // (20 * need))], pts):  # a strided sample settles a usual cloud
+        dist, _ = tree.query(query, k=3, distance_upper_bound=radius)
+        if np.isfinite(dist[:, 2]).sum() >= need:
+            return True
+    return False
+
+
+def kiss_matcher(source: np.ndarray, target: np.ndarray, seed: int, voxel: float,
+                 cfg: PeerConfig = DEFAULT) -> np.ndarray:
+    """KISS-Matcher global registration with its example's settings (`KISSMatcherConfig(voxel)`); not seedable."""
+    import kiss_matcher as _km
+
+    config = _km.KISSMatcherConfig(float(voxel))
+    src, tgt = _clean(source), _clean(target)
+    for side, pts in (("source", src), ("target", tgt)):
+        if not _has_normals(pts, voxel, config.normal_radius, KISS_MIN_FEATURE_POINTS):
+            raise ValueError(f"{side} cloud too sparse for KISS-Matcher: under {KISS_MIN_FEATURE_POINTS} points with "
+                             "a normal (the library would crash)")
+    matcher = _km.KISSMatcher(config)
+    sol = matcher.estimate(src, tgt)
+    if not sol.valid:
+        log.debug("KISS-Matcher: no valid solution (%d final inliers)", matcher.get_num_final_inliers())
+    return make_transform(np.asarray(sol.rotation, dtype=np.float64), np.asarray(sol.translation, dtype=np.float64))
+
+
+MEMO_SIZE = 64  # base results kept per process: a bench row set needs one per (peer, seed) of the current pair
+_MEMO: OrderedDict[tuple, tuple[np.ndarray, float]] = OrderedDict()
+
+
+def fingerprint(points: np.ndarray) -> tuple:
+    """Cheap identity of an array: shape, dtype and a BLAKE2b digest of its bytes."""
+    arr = np.ascontiguousarray(points)
+    return arr.shape, arr.dtype.str, hashlib.blake2b(memoryview(arr).cast("B"), digest_size=16).hexdigest()
+
+
+def _memo_key(name: str, source: np.ndarray, target: np.ndarray, seed: int, voxel: float) -> tuple:
+    """Memo key of one base run."""
+    return name, int(seed), float(voxel), fingerprint(source), fingerprint(target)
+
+
+def run_base(name: str, fn: PeerFn, source: np.ndarray, target: np.ndarray, seed: int,
+             voxel: float) -> tuple[np.ndarray, float]:
+    """Run peer `fn` and remember (T, seconds) in this process's bounded memo; returns them."""
+    t0 = time.perf_counter()
+    T = np.asarray(fn(source, target, seed, voxel), dtype=np.float64)
+    seconds = time.perf_counter() - t0
+    key = _memo_key(name, source, target, seed, voxel)
+    _MEMO[key] = (T.copy(), seconds)
+    _MEMO.move_to_end(key)
+    while len(_MEMO) > MEMO_SIZE:
+        _MEMO.popitem(last=False)
+    return T, seconds
+
+
+def polish_peer(name: str, fn: PeerFn, source: np.ndarray, target: np.ndarray, seed: int, voxel: float,
+                cfg: PeerConfig = DEFAULT) -> tuple[np.ndarray, dict[str, float], bool]:
+    """Peer `name` (memoised result if any, else run now) + `icp_polish` -> (T, {base_s, polish_s}, reused)."""
+    hit = _MEMO.get(_memo_key(name, source, target, seed, voxel))
+    T0, base_s = (hit[0].copy(), hit[1]) if hit is not None else run_base(name, fn, source, target, seed, voxel)
+    t0 = time.perf_counter()
+    T = icp_polish(source, target, T0, voxel, cfg)
+    return T, {"base_s": base_s, "polish_s": time.perf_counter() - t0}, hit is not None
+
+
+def clear_memo() -> None:
+    """Forget every memoised base result."""
+    _MEMO.clear()

@@ -59,14 +59,24 @@ def _fmt(v: float, digits: int) -> str:
     return "-" if not math.isfinite(v) else f"{v:.{digits}f}"
 
 
-def markdown_table(sums: list[Summary], labels: dict[str, str] | None = None) -> str:
-    """The paper's Table I format plus median wall and CPU seconds per pair, rows and failures."""
+def _threshold_label(t: Thresholds) -> str:
+    """Column label of a recall threshold pair."""
+    return f"Recall % (RE<{t.re_deg:g}, TE<{t.te_m:g})"
+
+
+def markdown_table(sums: list[Summary], labels: dict[str, str] | None = None,
+                   extra: list[tuple[Thresholds, list[Summary]]] | None = None) -> str:
+    """The paper's Table I format plus median wall and CPU seconds per pair, rows and failures; `extra` adds a
+    recall column per further threshold pair (its summaries in the same method order)."""
     labels = labels or {}
-    lines = ["| Method | Recall % | TE (m) | RE (deg) | median s/pair | median CPU s | rows | failures |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for s in sums:
+    extra = extra or []
+    more = "".join(f" {_threshold_label(t)} |" for t, _ in extra)
+    lines = [f"| Method | Recall % |{more} TE (m) | RE (deg) | median s/pair | median CPU s | rows | failures |",
+             "|---|---:|" + "---:|" * len(extra) + "---:|---:|---:|---:|---:|---:|"]
+    for i, s in enumerate(sums):
         name = f"{labels[s.method]} `{s.method}`" if s.method in labels else f"`{s.method}`"
-        lines.append(f"| {name} | {_fmt(s.recall_pct, 2)} | {_fmt(s.te_m, 3)} | {_fmt(s.re_deg, 2)} | "
+        cells = "".join(f" {_fmt(e[i].recall_pct, 2)} |" for _, e in extra)
+        lines.append(f"| {name} | {_fmt(s.recall_pct, 2)} |{cells} {_fmt(s.te_m, 3)} | {_fmt(s.re_deg, 2)} | "
                      f"{_fmt(s.median_time_s, 3)} | {_fmt(s.median_cpu_s, 3)} | {s.rows} | {s.failures} |")
     return "\n".join(lines)
 
@@ -150,45 +160,51 @@ def failure_table(rows: list[dict[str, str]]) -> str:
     return "\n".join(lines)
 
 
-def plot(sums: list[Summary], path: str | Path, labels: dict[str, str] | None = None) -> Path:
-    """Recall and median time per method as a two-panel bar chart (matplotlib Agg)."""
+def plot(sums_by_set: dict[str, list[Summary]], path: str | Path, labels: dict[str, str] | None = None) -> Path:
+    """Recall and median time per method, one pair of bar-chart panels per set (matplotlib Agg)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    names = [s.method for s in sums]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, max(3.0, 0.45 * len(names) + 1.5)), sharey=True)
-    y = np.arange(len(names))
-    colors = ["tab:red" if n.startswith(("ff-", "ffgo-", "fflogo-")) else "tab:blue" for n in names]
-    a.barh(y, [0 if not math.isfinite(s.recall_pct) else s.recall_pct for s in sums], color=colors)
-    a.set_yticks(y, names)
-    a.invert_yaxis()
-    a.set_xlabel("recall % (RE < 15 deg, TE < 0.3 m)")
-    a.set_xlim(0, 100)
-    b.barh(y, [s.median_time_s if math.isfinite(s.median_time_s) and s.median_time_s > 0 else 1e-3 for s in sums],
-           color=colors)
-    b.set_xscale("log")
-    b.set_xlabel("median s / pair")
+    n_methods = max(len(v) for v in sums_by_set.values())
+    fig, axes = plt.subplots(2, len(sums_by_set), figsize=(6 * len(sums_by_set), 2 * max(3.0, 0.45 * n_methods + 1.5)),
+                             squeeze=False)
+    for col, (name, sums) in enumerate(sums_by_set.items()):
+        a, b = axes[0, col], axes[1, col]
+        names = [s.method for s in sums]
+        y = np.arange(len(names))
+        colors = ["tab:red" if n.startswith(("ff-", "ffgo-", "fflogo-")) else "tab:blue" for n in names]
+        a.barh(y, [0 if not math.isfinite(s.recall_pct) else s.recall_pct for s in sums], color=colors)
+        a.set_yticks(y, names)
+        a.invert_yaxis()
+        a.set_xlabel("recall % (primary thresholds)")
+        a.set_xlim(0, 100)
+        a.set_title(name or "pairs")
+        b.barh(y, [s.median_time_s if math.isfinite(s.median_time_s) and s.median_time_s > 0 else 1e-3 for s in sums],
+               color=colors)
+        b.set_yticks(y, names)
+        b.invert_yaxis()
+        b.set_xscale("log")
+        b.set_xlabel("median s / pair")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
-def write_report(csv_path: str | Path, out_dir: str | Path, order: Iterable[str] | None = None,
-                 labels: dict[str, str] | None = None, header: str = "") -> tuple[Path, Path, list[Summary]]:
-    """Write results.md (tables) and results.png next to the CSV's rows; return their paths and the summaries."""
-    out_dir = Path(out_dir)
-    rows = read_rows(csv_path)
-    order = list(order or [])
-    sums = summaries(rows, order)
+def set_section(rows: list[dict[str, str]], order: list[str], labels: dict[str, str] | None,
+                thresholds: list[Thresholds]) -> tuple[list[str], list[Summary]]:
+    """Markdown parts of one set's rows (recall at each threshold pair, stages, overlap, family, failures)."""
+    primary, *others = thresholds or [Thresholds()]
+    sums = summaries(rows, order, primary)
+    extra = [(t, summaries(rows, order, t)) for t in others]
     pairs = len({r["pair"] for r in rows})
-    parts = [header.strip(), f"Pairs: {pairs}; rows: {len(rows)} (a row is one pair x one run). Recall: RE < 15 deg "
-             "and TE < 0.3 m; TE/RE: mean over recalled rows; a failed row counts as not recalled.", "",
-             markdown_table(sums, labels)]
+    parts = [f"Pairs: {pairs}; rows: {len(rows)} (a row is one pair x one run). Recall % (first column): "
+             f"RE < {primary.re_deg:g} deg and TE < {primary.te_m:g} m; TE/RE: mean over rows recalled at those "
+             "thresholds; a failed row counts as not recalled.", "", markdown_table(sums, labels, extra)]
     st = stage_table(rows, order)
     if st:
         parts += ["", "Median seconds per stage (RegistrationResult.timings):", "", st]
@@ -201,9 +217,31 @@ def write_report(csv_path: str | Path, out_dir: str | Path, order: Iterable[str]
     ft = failure_table(rows)
     if ft:
         parts += ["", "Failures:", "", ft]
+    return parts, sums
+
+
+def write_report(csv_path: str | Path, out_dir: str | Path, order: Iterable[str] | None = None,
+                 labels: dict[str, str] | None = None, header: str = "",
+                 set_thresholds: dict[str, list[Thresholds]] | None = None) -> tuple[Path, Path, list[Summary]]:
+    """Write results.md (tables, one section per set) and results.png from the CSV's rows; return their paths and
+    the summaries (of the first set)."""
+    out_dir = Path(out_dir)
+    rows = read_rows(csv_path)
+    order = list(order or [])
+    set_thresholds = set_thresholds or {}
+    by_set: dict[str, list[dict[str, str]]] = {}
+    for r in rows:
+        by_set.setdefault(r.get("set") or "", []).append(r)
+    parts = [header.strip()]
+    sums_by_set: dict[str, list[Summary]] = {}
+    for name, mine in by_set.items():
+        if len(by_set) > 1 or name:
+            parts += ["", f"### Set `{name}`", ""]
+        section, sums_by_set[name] = set_section(mine, order, labels, set_thresholds.get(name, []))
+        parts += section
     md = out_dir / "results.md"
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text("\n".join(p for p in parts if p is not None).strip() + "\n")
-    png = plot(sums, out_dir / "results.png", labels)
+    png = plot(sums_by_set, out_dir / "results.png", labels)
     log.info("report: %s, %s", md, png)
-    return md, png, sums
+    return md, png, next(iter(sums_by_set.values()), [])

@@ -26,7 +26,7 @@ from .metrics import Thresholds, is_recalled, pair_errors
 
 log = logging.getLogger(__name__)
 
-FIELDS = ["pair", "method", "run", "seed", "ok", "recalled", "re_deg", "te_m", "time_s", "cpu_s", "load_s", "n_source",
+FIELDS = ["set", "pair", "method", "run", "seed", "ok", "recalled", "re_deg", "te_m", "time_s", "cpu_s", "load_s", "n_source",
           "n_target", "error", "timings", "extra", "meta", "T_est"]
 
 
@@ -43,6 +43,7 @@ class RunConfig:
     progress: bool = True
     weights_path: str | None = None  # learned-backend weights (None: the package default, if present)
     thresholds: Thresholds = field(default_factory=Thresholds)
+    set_thresholds: dict[str, Thresholds] = field(default_factory=dict)  # primary thresholds per set (recalled column)
 
 
 @dataclass
@@ -67,6 +68,7 @@ class Row:
     meta: str = "{}"
     T_est: str = ""
     cpu_s: float = float("nan")  # process CPU seconds of the call (all threads of this process)
+    set: str = ""  # benchmark set (sets.py)
 
     def as_csv(self) -> dict[str, object]:
         """Row as a CSV dict."""
@@ -104,13 +106,16 @@ def _json(d: dict) -> str:
 
 
 def run_method(method: Method, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray, seed: int,
-               cfg: RunConfig) -> tuple[bool, float, float, float, str, dict, dict, np.ndarray | None, float]:
-    """Run one method once; never raises: a failure comes back as ok=False with the error text."""
+               cfg: RunConfig, voxel: float = 0.0) -> tuple[bool, float, float, float, str, dict, dict, np.ndarray | None,
+                                                            float]:
+    """Run one method once at voxel (0: the run's); never raises: a failure comes back as ok=False with the error."""
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         with _time_limit(cfg.method_timeouts.get(method.name, cfg.timeout_s)):
-            out = method.run(source, target, seed, cfg.voxel)
+            out = method.run(source, target, seed, voxel or cfg.voxel)
         dt = time.perf_counter() - t0
+        if out.extra.get("base_cached"):  # a "+ICP" row reused its peer's run: charge the peer's seconds too
+            dt += float(out.timings.get("base_s", 0.0))
         T = np.asarray(out.transformation, dtype=np.float64)
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise ValueError(f"method returned a non-finite or non-4x4 transform of shape {T.shape}")
@@ -135,6 +140,7 @@ def run_pair(ref: PairRef, index: int, method_names: list[str], cfg: RunConfig,
         pair, load_err = None, f"load: {type(exc).__name__}: {exc}"[:500]
     load_s = time.perf_counter() - t0
     meta = _json(dict(ref.meta) if pair is None else pair.meta)
+    thresholds = cfg.set_thresholds.get(ref.set, cfg.thresholds)
     rows = []
     for name in method_names:
         method = methods[name]
@@ -144,13 +150,13 @@ def run_pair(ref: PairRef, index: int, method_names: list[str], cfg: RunConfig,
             seed = run_seed(cfg, index, run)
             if pair is None:
                 rows.append(Row(ref.name, name, run, seed, False, False, float("nan"), float("nan"), float("nan"),
-                                load_s, 0, 0, load_err, meta=meta))
+                                load_s, 0, 0, load_err, meta=meta, set=ref.set))
                 continue
             ok, dt, re, te, err, timings, extra, T, cpu = run_method(method, pair.source, pair.target,
-                                                                pair.T_source_to_target, seed, cfg)
-            rows.append(Row(ref.name, name, run, seed, ok, ok and is_recalled(re, te, cfg.thresholds), re, te, dt,
+                                                                pair.T_source_to_target, seed, cfg, ref.voxel)
+            rows.append(Row(ref.name, name, run, seed, ok, ok and is_recalled(re, te, thresholds), re, te, dt,
                             load_s, len(pair.source), len(pair.target), err, _json(timings), _json(extra), meta,
-                            " ".join(f"{v:.9g}" for v in T.ravel()) if T is not None else "", cpu))
+                            " ".join(f"{v:.9g}" for v in T.ravel()) if T is not None else "", cpu, ref.set))
     return rows
 
 
@@ -225,7 +231,8 @@ def run_benchmark(refs: list[PairRef], methods: list[Method], cfg: RunConfig, cs
                         ref = futures[fut]
                         log.error("pair %s crashed its worker: %s", ref.name, exc)
                         emit([Row(ref.name, n, 0, 0, False, False, float("nan"), float("nan"), float("nan"),
-                                  float("nan"), 0, 0, f"worker: {type(exc).__name__}: {exc}"[:500]) for n in names])
+                                  float("nan"), 0, 0, f"worker: {type(exc).__name__}: {exc}"[:500], set=ref.set)
+                              for n in names])
         else:
             registry = {m.name: m for m in methods}
             for t in tasks:

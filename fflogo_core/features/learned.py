@@ -32,6 +32,7 @@ class LearnedBackend:
     device: str = "cpu"
     level: Literal["fine", "superpoint"] = "fine"
     threads: int | None = None
+    scale: float = 1.0  # clouds are multiplied by this before the network (trained grid / the FF grid it runs on)
     name: str = "learned"
     net: FFNet = field(init=False, repr=False)
 
@@ -47,21 +48,22 @@ class LearnedBackend:
         level = config.extra.get("learned_level", "fine") if config.extra else "fine"
         backend = cls(weights_path=config.weights_path, device=config.device, level=level)
         trained = backend.net.prep.voxel_size
-        if abs(config.voxel_size - trained) > 1e-9:
-            log.warning("learned features were trained on a %g m grid; the FF stage runs on %g m", trained,
-                        config.voxel_size)
+        if abs(config.voxel_size - trained) > 1e-9:  # the network is metric: bring the clouds to its training scale
+            backend.scale = trained / config.voxel_size
+            log.debug("learned features: %g m FF grid scaled by %.3f to the %g m training grid", config.voxel_size,
+                      backend.scale, trained)
         return backend
 
     def describe_pair(self, source: Cloud, target: Cloud) -> tuple[Features, Features]:
         """Return (source features, target features) of the pair."""
         if self.threads:
             torch.set_num_threads(self.threads)
-        prep = [prepare_cloud(c.points, c.normals, self.net.prep) for c in (source, target)]
+        prep = [prepare_cloud(c.points * self.scale, c.normals, self.net.prep) for c in (source, target)]
         with torch.inference_mode():
             out = self.net(prep[0].tensors(self.device), prep[1].tensors(self.device))
         if self.level == "superpoint":
             descs = (out.sp_src, out.sp_tgt)
-            pts = (prep[0].superpoints, prep[1].superpoints)
+            pts = (prep[0].superpoints / self.scale, prep[1].superpoints / self.scale)
         else:
             descs = (out.fine_src, out.fine_tgt)
             pts = (source.points, target.points)

@@ -58,7 +58,7 @@ def logo_track(
             weight = 0.0 if reg.degeneracy_action == "drop" else weight * ratio / reg.degeneracy_eig_ratio
         if reg.divergence_check and weight > 0.0:
             rot, disp = delta_from(T, init, frame.points[k])
-            if rot > reg.divergence_max_rotation_deg or disp > reg.divergence_max_translation:
+            if rot > reg.divergence_max_rotation_deg or disp > reg.divergence_max_translation_m:
                 weight = 0.0
         if weight > 0.0:
             keypoints.append(frame.points[k])

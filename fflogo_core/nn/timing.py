@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import replace
 
 import numpy as np
 import torch
@@ -48,7 +47,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = RegistrationConfig()
-    ff_cfg = replace(cfg, voxel_size=cfg.feature_voxel_size) if cfg.feature_voxel_size > cfg.voxel_size else cfg
+    ff_cfg = cfg.at_feature_grid()
     learned = LearnedBackend()
     fpfh = {"5k": FPFHBackend(), "grid": FPFHBackend.from_config(ff_cfg)}
     rows, saved = [], {}

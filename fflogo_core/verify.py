@@ -1,0 +1,68 @@
+"""Hypothesis verification: score candidate poses by the overlap of the source's structure with the target.
+
+Plain fitness (share of source points near the target) cannot tell a right pose from a wrong one that keeps the
+ground aligned: on street scenes the road is a third to three quarters of a stereo cloud, and a pose flipped by
+180 deg about the vertical or slid along the street scores as well as the truth. The structure score counts only
+the source points off its dominant plane (cars, facades, poles, vegetation; furniture and walls indoors).
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import open3d as o3d
+
+from .features.base import Cloud
+from .geometry import to_o3d, transform_points
+
+log = logging.getLogger(__name__)
+
+
+def off_plane_mask(points: np.ndarray, distance: float, min_share: float = 0.1, min_points: int = 30,
+                   seed: int = 0) -> np.ndarray:
+    """Points farther than distance from the dominant plane (Open3D RANSAC plane fit); all True when the plane
+    holds less than min_share of the points or fewer than min_points would remain."""
+    keep = np.ones(len(points), dtype=bool)
+    if len(points) < max(3, min_points):
+        return keep
+    o3d.utility.random.seed(int(seed))
+    _, idx = to_o3d(points).segment_plane(float(distance), 3, 200)
+    idx = np.asarray(idx, dtype=np.int64)
+    if len(idx) < min_share * len(points) or len(points) - len(idx) < min_points:
+        return keep
+    keep[idx] = False
+    return keep
+
+
+def structure_cloud(cloud: Cloud, distance: float, seed: int = 0) -> Cloud:
+    """The cloud without its dominant plane (see off_plane_mask)."""
+    keep = off_plane_mask(cloud.points, distance, seed=seed)
+    log.debug("structure: %d of %d points off the dominant plane", int(keep.sum()), len(keep))
+    return Cloud(points=cloud.points[keep], normals=cloud.normals[keep])
+
+
+def scoring_source(cloud: Cloud, config: "RegistrationConfig", kind: str | None = None) -> Cloud:  # noqa: F821
+    """The source points hypotheses are scored on: all ('fitness') or its structure ('structure'); kind defaults
+    to config.hypothesis_score (refined candidates; the coarse stage passes config.coarse_score)."""
+    kind = kind or config.hypothesis_score
+    if kind == "fitness":
+        return cloud
+    if kind == "structure":
+        return structure_cloud(cloud, config.plane_distance_factor * config.voxel_size, config.seed)
+    raise ValueError(f"unknown hypothesis score {kind!r}; use 'fitness' or 'structure'")
+
+
+def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray], distance: float) -> tuple[int, list[float]]:
+    """Index of the candidate with the highest global fitness of source against target (first on ties), and all scores."""
+    if not candidates:
+        raise ValueError("hypothesis selection needs at least one candidate")
+    if len(target.points) == 0 or len(source.points) == 0:
+        return 0, [0.0] * len(candidates)
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(target.points, dtype=np.float64)))
+    nns.knn_index()  # one tree for every candidate (evaluate_registration would rebuild it per call)
+    scores = []
+    for T in candidates:
+        moved = np.ascontiguousarray(transform_points(T, source.points), dtype=np.float64)
+        d2 = nns.knn_search(o3d.core.Tensor(moved), 1)[1].numpy()[:, 0]
+        scores.append(float((d2 < distance * distance).mean()))  # strict, as evaluate_registration's radius search
+    return int(np.argmax(scores)), scores
