@@ -88,23 +88,23 @@ fflogo_localizer:
       planar_max_tilt_deg: 10.0  # reject global hypotheses tilted more than this (deg) from the map's +z (0.0 = None)
     registration:
       voxel_size: 0.05  # FF-LOGO isopycnic voxel (m)
-      features: "learned"  # feature backend: 'fpfh' or 'learned'
+      features: "auto"  # feature backend: 'fpfh' or 'learned'
       refine: "logo"  # refinement: 'logo', 'go' or 'none'
       normal_radius_factor: 2.0  # RegistrationConfig.normal_radius_factor (see its comment in fflogo_core)
       normal_max_nn: 30  # RegistrationConfig.normal_max_nn (see its comment in fflogo_core)
       min_points: 10  # RegistrationConfig.min_points (see its comment in fflogo_core)
-      source_max_range: 6.0  # RegistrationConfig.source_max_range (see its comment in fflogo_core)
+      source_max_range: 0.0  # RegistrationConfig.source_max_range (see its comment in fflogo_core) (0.0 = None)
       source_outlier_filter: true  # RegistrationConfig.source_outlier_filter (see its comment in fflogo_core)
       outlier_nb_neighbors: 20  # RegistrationConfig.outlier_nb_neighbors (see its comment in fflogo_core)
       outlier_std_ratio: 2.0  # RegistrationConfig.outlier_std_ratio (see its comment in fflogo_core)
-      feature_voxel_size: 0.1  # RegistrationConfig.feature_voxel_size (see its comment in fflogo_core)
+      feature_voxel_size: 0.0  # RegistrationConfig.feature_voxel_size (see its comment in fflogo_core) (0.0 = None)
       fpfh_radius_factor: 5.0  # RegistrationConfig.fpfh_radius_factor (see its comment in fflogo_core)
       fpfh_max_nn: 100  # RegistrationConfig.fpfh_max_nn (see its comment in fflogo_core)
-      num_correspondences: 1000  # FF correspondences budget
+      num_correspondences: 3000  # FF correspondences budget
       max_match_points: 5000  # RegistrationConfig.max_match_points (see its comment in fflogo_core)
       mutual_topk: 0  # RegistrationConfig.mutual_topk (see its comment in fflogo_core) (0 = None)
       min_mutual_matches: 30  # RegistrationConfig.min_mutual_matches (see its comment in fflogo_core)
-      coarse_method: "ransac"  # coarse pose from correspondences: 'ransac' or 'lgr'
+      coarse_method: "multi"  # coarse pose from correspondences: 'ransac' or 'lgr'
       coarse_inlier_factor: 1.5  # RegistrationConfig.coarse_inlier_factor (see its comment in fflogo_core)
       ransac_max_iterations: 100000  # RegistrationConfig.ransac_max_iterations (see its comment in fflogo_core)
       ransac_confidence: 0.999  # RegistrationConfig.ransac_confidence (see its comment in fflogo_core)
@@ -112,6 +112,15 @@ fflogo_localizer:
       lgr_num_seeds: 256  # RegistrationConfig.lgr_num_seeds (see its comment in fflogo_core)
       lgr_group_size: 16  # RegistrationConfig.lgr_group_size (see its comment in fflogo_core)
       lgr_refine_iterations: 5  # RegistrationConfig.lgr_refine_iterations (see its comment in fflogo_core)
+      coarse_hypotheses: 32  # RegistrationConfig.coarse_hypotheses (see its comment in fflogo_core)
+      coarse_ransac_candidate: true  # RegistrationConfig.coarse_ransac_candidate (see its comment in fflogo_core)
+      distinct_rotation_deg: 5.0  # RegistrationConfig.distinct_rotation_deg (see its comment in fflogo_core)
+      distinct_translation_factor: 3.0  # RegistrationConfig.distinct_translation_factor (see its comment in fflogo_core)
+      coarse_score: "fitness"  # RegistrationConfig.coarse_score (see its comment in fflogo_core)
+      hypothesis_score: "structure"  # RegistrationConfig.hypothesis_score (see its comment in fflogo_core)
+      hypothesis_distance_factor: 2.0  # RegistrationConfig.hypothesis_distance_factor (see its comment in fflogo_core)
+      plane_distance_factor: 1.0  # RegistrationConfig.plane_distance_factor (see its comment in fflogo_core)
+      refine_hypotheses: 3  # RegistrationConfig.refine_hypotheses (see its comment in fflogo_core)
       target_set: "coupled"  # RegistrationConfig.target_set (see its comment in fflogo_core)
       feature_coupled_factor: 3.0  # RegistrationConfig.feature_coupled_factor (see its comment in fflogo_core)
       min_coupled_inliers: 10  # RegistrationConfig.min_coupled_inliers (see its comment in fflogo_core)
@@ -135,7 +144,7 @@ fflogo_localizer:
       min_patch_fitness: 0.2  # RegistrationConfig.min_patch_fitness (see its comment in fflogo_core)
       patch_weighting: "fitness"  # RegistrationConfig.patch_weighting (see its comment in fflogo_core)
       divergence_check: true  # RegistrationConfig.divergence_check (see its comment in fflogo_core)
-      divergence_max_translation: 0.25  # RegistrationConfig.divergence_max_translation (see its comment in fflogo_core)
+      divergence_max_translation: 0.0  # RegistrationConfig.divergence_max_translation (see its comment in fflogo_core) (0.0 = None)
       divergence_max_rotation_deg: 10.0  # RegistrationConfig.divergence_max_rotation_deg (see its comment in fflogo_core)
       logo_select: true  # RegistrationConfig.logo_select (see its comment in fflogo_core)
       logo_polish: true  # RegistrationConfig.logo_polish (see its comment in fflogo_core)

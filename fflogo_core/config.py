@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
-FeatureKind = Literal["fpfh", "learned"]
+FeatureKind = Literal["auto", "fpfh", "learned", "hybrid"]
 RefineKind = Literal["logo", "go", "none"]
 CoarseKind = Literal["ransac", "lgr", "multi"]
 ScoreKind = Literal["fitness", "structure"]
@@ -48,7 +48,9 @@ class RegistrationConfig:
     """
 
     voxel_size: float = 0.05
-    features: FeatureKind = "learned"  # the shipped network (MODEL.md); "fpfh" is about 2x faster per pair
+    # auto: the learned network (MODEL.md) at indoor scale, FPFH at outdoor scale, where the network (trained on a
+    # 0.1 m grid) lost to it on real KITTI stereo (BENCHMARKS.md); hybrid pools both backends' matches
+    features: FeatureKind = "auto"
     refine: RefineKind = "logo"
     # isopycnic sampling
     normal_radius_factor: float = 2.0  # normal search radius = factor * voxel_size
@@ -64,11 +66,12 @@ class RegistrationConfig:
     feature_voxel_size: float | None = None  # (None: 2 x voxel) FF stage (features, matching, T_c) on this grid; 0 = voxel_size
     fpfh_radius_factor: float = 5.0
     fpfh_max_nn: int = 100
-    num_correspondences: int = 1000
+    fpfh_extra_radius_factors: tuple[float, ...] = ()  # beyond the paper: multi-scale FPFH, one block per radius
+    num_correspondences: int = 3000  # paper: 250-5000 (mutual top-k schedule); 3000 chosen on real KITTI (BENCHMARKS)
     max_match_points: int = 5000  # beyond the paper: match at most this many (seeded random) points per cloud
     mutual_topk: int | None = None  # None: the paper's schedule for num_correspondences
     min_mutual_matches: int = 30  # fewer mutual matches -> top up with one-sided best matches
-    coarse_method: CoarseKind = "ransac"
+    coarse_method: CoarseKind = "multi"  # ransac: one T_c (the paper's estimator left open); multi: verified hypotheses
     coarse_inlier_factor: float = 1.5  # inlier distance = factor * voxel_size
     ransac_max_iterations: int = 100_000
     ransac_confidence: float = 0.999

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -19,8 +19,8 @@ import open3d as o3d
 
 from .coarse import estimate_coarse, inlier_mask
 from .config import RegistrationConfig
-from .features import FeatureBackend, make_backend
-from .features.base import Cloud
+from .features import FeatureBackend, backend_kinds, make_backend
+from .features.base import Cloud, Features
 from .geometry import ArrayLike, to_o3d
 from .matching import mutual_topk
 from .refine import RefineResult, fitness_of, refine
@@ -44,6 +44,7 @@ class RegistrationResult:
     num_coupled_target: int = 0  # |L~|
     refine_method: str = "none"  # logo, go, none, or a fallback chain such as logo->go
     patch_status: list[str] = field(default_factory=list)
+    hypothesis: int = 0  # rank of the coarse hypothesis the refined pose came from (0 = T_c)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready view."""
@@ -57,6 +58,7 @@ class RegistrationResult:
             "num_coupled_target": self.num_coupled_target,
             "refine_method": self.refine_method,
             "patch_status": list(self.patch_status),
+            "hypothesis": self.hypothesis,
             "timings": dict(self.timings),
         }
 
@@ -99,18 +101,17 @@ def register(
     ff_cfg = cfg.at_feature_grid()
     t = time.perf_counter()
     K_f, L_f = coarser(K, cfg), coarser(L, cfg)
-    feats_s, feats_t = (backend or make_backend(ff_cfg)).describe_pair(K_f, L_f)
+    backends = [backend] if backend is not None else [make_backend(replace(ff_cfg, features=kind))
+                                                      for kind in backend_kinds(cfg)]
+    described = [b.describe_pair(K_f, L_f) for b in backends]
     timings["features"] = time.perf_counter() - t
     t = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
-    sel_s = _subset(len(feats_s.points), cfg.max_match_points, rng)
-    sel_t = _subset(len(feats_t.points), cfg.max_match_points, rng)
-    corr = mutual_topk(
-        feats_s.descriptors[sel_s], feats_t.descriptors[sel_t], cfg.topk, cfg.num_correspondences, cfg.min_mutual_matches
-    )
+    matched = [_matches(fs, ft, cfg, rng) for fs, ft in described]  # one correspondence set per backend, pooled
+    src_m, dst_m = (np.concatenate([m[i] for m in matched]) for i in (0, 1))
+    n_corr = len(src_m)
     timings["matching"] = time.perf_counter() - t
     t = time.perf_counter()
-    src_m, dst_m = feats_s.points[sel_s][corr.source_idx], feats_t.points[sel_t][corr.target_idx]
     multi = cfg.coarse_method == "multi"
     coarse = estimate_coarse(src_m, dst_m, ff_cfg, scoring_source(K_f, ff_cfg, cfg.coarse_score) if multi else None, L_f if multi else None)
     timings["coarse"] = time.perf_counter() - t
@@ -127,15 +128,25 @@ def register(
         best, _ = select_hypothesis(score_K, L, [o.transformation for o in outcomes],
                                     cfg.fitness_distance_factor * cfg.voxel_size)
     refined, L_tilde = outcomes[best], couplings[best]
-    if best > 0:
-        refined.method += f"@h{best}"
     timings["refine"] = time.perf_counter() - t
-    result = _result(K, L, refined, coarse.transformation, len(corr), cfg, timings, t_all)
+    result = _result(K, L, refined, coarse.transformation, n_corr, cfg, timings, t_all)
     result.num_inliers = coarse.num_inliers
+    result.hypothesis = best
     result.num_coupled_target = len(L_tilde.points)
-    log.debug("register: %d corr, %d inliers, |L~|=%d, %s, %.3fs", len(corr), coarse.num_inliers,
+    log.debug("register: %d corr, %d inliers, |L~|=%d, %s, %.3fs", n_corr, coarse.num_inliers,
               len(L_tilde.points), refined.method, timings["total"])
     return result
+
+
+def _matches(feats_s: Features, feats_t: Features, cfg: RegistrationConfig, rng: np.random.Generator
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Matched (source, target) points of one backend's features: mutual top-k on at most max_match_points each."""
+    sel_s = _subset(len(feats_s.points), cfg.max_match_points, rng)
+    sel_t = _subset(len(feats_t.points), cfg.max_match_points, rng)
+    corr = mutual_topk(
+        feats_s.descriptors[sel_s], feats_t.descriptors[sel_t], cfg.topk, cfg.num_correspondences, cfg.min_mutual_matches
+    )
+    return feats_s.points[sel_s][corr.source_idx], feats_t.points[sel_t][corr.target_idx]
 
 
 def _sample_pair(

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from .config import RegistrationConfig
+from .config import PRESETS, RegistrationConfig
 from .io import read_cloud
 from .pipeline import register
 
@@ -15,10 +15,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of `fflogo register`."""
     parser.add_argument("source", help="source cloud (.ply/.pcd/.npy), e.g. the stereo cloud")
     parser.add_argument("target", help="target cloud (.ply/.pcd/.npy), e.g. the LiDAR cloud or map")
-    parser.add_argument("--features", choices=["fpfh", "learned"], default=RegistrationConfig.features)
+    parser.add_argument("--features", choices=["auto", "fpfh", "learned", "hybrid"],
+                        default=RegistrationConfig.features)
     parser.add_argument("--refine", choices=["logo", "go", "none"], default=RegistrationConfig.refine)
-    parser.add_argument("--coarse", choices=["ransac", "lgr"], default=RegistrationConfig.coarse_method)
-    parser.add_argument("--voxel", type=float, default=RegistrationConfig.voxel_size, help="voxel size (m)")
+    parser.add_argument("--coarse", choices=["ransac", "lgr", "multi"], default=RegistrationConfig.coarse_method)
+    parser.add_argument("--voxel", type=float, default=None,
+                        help=f"voxel size (m); every length follows it (default {RegistrationConfig.voxel_size})")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                        help="named scale: " + ", ".join(f"{k} {v} m" for k, v in PRESETS.items()))
     parser.add_argument("--correspondences", type=int, default=RegistrationConfig.num_correspondences)
     parser.add_argument("--keypoints", type=int, default=RegistrationConfig.num_keypoints)
     parser.add_argument("--weights", default=None, help="weights of the learned backend")
@@ -35,7 +39,9 @@ def config_from_args(args: argparse.Namespace) -> RegistrationConfig:
             data = json.load(fh)
     cfg = RegistrationConfig.from_dict(data)
     cfg.features, cfg.refine, cfg.coarse_method = args.features, args.refine, args.coarse
-    cfg.voxel_size, cfg.num_correspondences, cfg.num_keypoints = args.voxel, args.correspondences, args.keypoints
+    if args.voxel is not None or args.preset is not None or "voxel_size" not in data:
+        cfg.voxel_size = args.voxel if args.voxel is not None else PRESETS.get(args.preset or "", cfg.voxel_size)
+    cfg.num_correspondences, cfg.num_keypoints = args.correspondences, args.keypoints
     cfg.seed = args.seed
     if args.weights:
         cfg.weights_path = args.weights

@@ -66,7 +66,8 @@ class OursRunner:
         cfg = RegistrationConfig(voxel_size=voxel, features=self.features, refine=self.refine, seed=int(seed),
                                  **dict(self.overrides))
         res = register(source, target, cfg)
-        keys = ("fitness", "inlier_rmse", "num_correspondences", "num_inliers", "num_coupled_target", "refine_method")
+        keys = ("fitness", "inlier_rmse", "num_correspondences", "num_inliers", "num_coupled_target", "refine_method",
+                "hypothesis")
         extra = {k: getattr(res, k) for k in keys if hasattr(res, k)}
         timings = {k: float(v) for k, v in (getattr(res, "timings", None) or {}).items()}
         return MethodOutput(np.asarray(res.transformation, dtype=np.float64), timings, extra)
@@ -129,14 +130,35 @@ def _peer_methods() -> list[Method]:
 
 
 def _our_methods(backends: list[str], weights_path: str | None = None) -> list[Method]:
-    """FF, FF+GO, FF+LOGO for each backend, named e.g. 'ff-fpfh', 'ffgo-fpfh', 'fflogo-learned'."""
-    out = []
+    """FF, FF+GO, FF+LOGO with the defaults ('ff', 'ffgo', 'fflogo': features 'auto'), then per backend
+    ('fflogo-fpfh' listed, 'ff-fpfh' / 'ffgo-fpfh' optional)."""
+    over = (("weights_path", weights_path),) if weights_path else ()
+    out = [Method(prefix, f"{label} (default)", True, OursRunner("auto", refine, over), "ours")
+           for prefix, (refine, label) in OURS_REFINE.items()]
     for backend in backends:
-        over = (("weights_path", weights_path),) if backend == "learned" and weights_path else ()
+        b_over = over if backend == "learned" else ()
         for prefix, (refine, label) in OURS_REFINE.items():
-            out.append(Method(f"{prefix}-{backend}", f"{label} ({backend})", True, OursRunner(backend, refine, over),
-                              "ours"))
+            out.append(Method(f"{prefix}-{backend}", f"{label} ({backend})", True, OursRunner(backend, refine, b_over),
+                              "ours", optional=prefix != "fflogo"))
     return out
+
+
+# the coarse stage beyond the paper (RegistrationConfig flags), switched off one at a time from the defaults
+COARSE_ABLATION: dict[str, tuple[str, str, tuple[tuple[str, Any], ...], bool]] = {
+    "ff-ransac": ("none", "FF (default, one RANSAC T_c)", (("coarse_method", "ransac"),), False),
+    "fflogo-ransac": ("logo", "FF+LOGO (default, one RANSAC T_c)", (("coarse_method", "ransac"),), False),
+    "fflogo-fitness": ("logo", "FF+LOGO (default, plain-fitness verification)",
+                       (("hypothesis_score", "fitness"), ("coarse_score", "fitness")), False),
+    "fflogo-1hyp": ("logo", "FF+LOGO (default, LOGO from T_c only)", (("refine_hypotheses", 1),), False),
+    "fflogo-c1000": ("logo", "FF+LOGO (default, 1000 correspondences)", (("num_correspondences", 1000),), True),
+}
+
+
+def _coarse_ablation(weights_path: str | None = None) -> list[Method]:
+    """Default FF / FF+LOGO with one coarse-stage choice off (COARSE_ABLATION)."""
+    over = (("weights_path", weights_path),) if weights_path else ()
+    return [Method(name, label, True, OursRunner("auto", refine, over + flags), "ours", optional=opt)
+            for name, (refine, label, flags, opt) in COARSE_ABLATION.items()]
 
 
 # the paper's FF front end (no source range cap / outlier removal, FF on the 0.05 m grid): ablates ours beyond the paper
@@ -167,7 +189,8 @@ def _logo_ablation() -> list[Method]:
 
 def all_methods(weights_path: str | None = None) -> dict[str, Method]:
     """Every method available now, by name, in table order (weights_path: learned-backend weights to use)."""
-    ours = _our_methods(feature_backends(weights_path), weights_path) + _front_end_ablation() + _logo_ablation()
+    ours = (_our_methods(feature_backends(weights_path), weights_path) + _coarse_ablation(weights_path)
+            + _front_end_ablation() + _logo_ablation())
     return {m.name: m for m in _peer_methods() + ours}
 
 

@@ -4,7 +4,24 @@ from __future__ import annotations
 from .base import Cloud, FeatureBackend, Features
 from .fpfh import FPFHBackend
 
-__all__ = ["Cloud", "FeatureBackend", "Features", "FPFHBackend", "make_backend"]
+__all__ = ["Cloud", "FeatureBackend", "Features", "FPFHBackend", "backend_kinds", "make_backend"]
+
+
+# "auto" uses the learned backend where the FF grid is within this factor of the grid the network was trained on
+# (0.1 m: indoor scale); beyond it (outdoor, 0.6 m at voxel 0.3) FPFH, which won there (BENCHMARKS.md)
+AUTO_LEARNED_MAX_GRID_RATIO = 2.0
+
+
+def backend_kinds(config: "RegistrationConfig") -> list[str]:  # noqa: F821
+    """The backends config.features runs: itself; both for 'hybrid' (matches pooled); 'auto' picks by scale."""
+    if config.features == "hybrid":
+        return ["fpfh", "learned"]
+    if config.features == "auto":
+        from ..nn.config import PrepareConfig  # the shipped weights' grid (MODEL.md); torch-free module
+
+        trained = PrepareConfig().voxel_size
+        return ["learned" if config.feature_voxel_m <= AUTO_LEARNED_MAX_GRID_RATIO * trained else "fpfh"]
+    return [config.features]
 
 
 def make_backend(config: "RegistrationConfig") -> FeatureBackend:  # noqa: F821

@@ -22,22 +22,29 @@ def compute_fpfh(cloud: Cloud, radius: float, max_nn: int) -> np.ndarray:
 
 @dataclass
 class FPFHBackend:
-    """Describes each cloud independently with FPFH at radius = radius_factor * voxel_size."""
+    """Describes each cloud independently with FPFH at radius = radius_factor * voxel_size; with extra_factors,
+    multi-scale: one unit-length 33-bin block per radius, concatenated."""
 
     voxel_size: float = 0.05
     radius_factor: float = 5.0
     max_nn: int = 100
+    extra_factors: tuple[float, ...] = ()
     name: str = "fpfh"
 
     @classmethod
     def from_config(cls, config: "RegistrationConfig") -> "FPFHBackend":  # noqa: F821
         """Backend with the FPFH settings of a RegistrationConfig."""
-        return cls(voxel_size=config.voxel_size, radius_factor=config.fpfh_radius_factor, max_nn=config.fpfh_max_nn)
+        return cls(voxel_size=config.voxel_size, radius_factor=config.fpfh_radius_factor, max_nn=config.fpfh_max_nn,
+                   extra_factors=tuple(config.fpfh_extra_radius_factors))
 
     def describe(self, cloud: Cloud) -> Features:
         """Per-point FPFH features of one cloud."""
-        desc = compute_fpfh(cloud, self.radius_factor * self.voxel_size, self.max_nn)
-        return Features(points=cloud.points, descriptors=desc)
+        if not self.extra_factors:
+            return Features(points=cloud.points, descriptors=compute_fpfh(cloud, self.radius_factor * self.voxel_size,
+                                                                          self.max_nn))
+        blocks = [compute_fpfh(cloud, f * self.voxel_size, self.max_nn) for f in (self.radius_factor, *self.extra_factors)]
+        unit = [b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12) for b in blocks]
+        return Features(points=cloud.points, descriptors=np.hstack(unit))
 
     def describe_pair(self, source: Cloud, target: Cloud) -> tuple[Features, Features]:
         """Return (source features, target features); FPFH needs no cross-cloud context."""

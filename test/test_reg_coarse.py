@@ -1,0 +1,140 @@
+"""The verified multi-hypothesis coarse stage, the structure score, the scale knob and the feature-backend choice."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fflogo_core import RegistrationConfig, register
+from fflogo_core.coarse import distinct, estimate_coarse, inlier_mask, lgr_hypotheses, refit
+from fflogo_core.features import backend_kinds
+from fflogo_core.features.base import Cloud
+from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
+from fflogo_core.verify import off_plane_mask, scoring_source, select_hypothesis, structure_cloud
+from scipy.spatial.transform import Rotation
+from test_reg_helpers import scene_pair
+
+
+def _planted(seed: int, n: int = 500, inliers: int = 60) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Matches src[i] <-> dst[i]: `inliers` of them follow a random T (1 cm noise), the rest are random pairs."""
+    rng = np.random.default_rng(seed)
+    T = random_rigid(rng, 180.0, 3.0)
+    src = rng.uniform(-5, 5, size=(n, 3))
+    dst = rng.uniform(-8, 8, size=(n, 3))
+    true = np.zeros(n, dtype=bool)
+    true[rng.choice(n, inliers, replace=False)] = True
+    dst[true] = transform_points(T, src[true]) + rng.normal(0, 0.01, (inliers, 3))
+    return src, dst, T, true
+
+
+def test_consistency_groups_keep_the_planted_inliers() -> None:
+    """88 % outliers: the best compatibility group's refitted pose keeps >= 95 % of the planted inliers, few others."""
+    src, dst, T, true = _planted(1)
+    hyps, loss = lgr_hypotheses(src, dst, 0.1)
+    best = refit(hyps[int(np.argmin(loss))], src, dst, 0.1)
+    kept = inlier_mask(best, src, dst, 0.1)
+    assert kept[true].mean() >= 0.95
+    assert kept[~true].sum() <= 3
+    re, te = registration_errors(best, T)
+    assert re < 0.5 and te < 0.02
+
+
+def test_multi_coarse_ranks_the_planted_pose_first() -> None:
+    """coarse_method 'multi' scores distinct candidates on a cloud and returns the planted pose as T_c."""
+    src, dst, T, _ = _planted(2)
+    rng = np.random.default_rng(3)
+    cloud = rng.uniform(-5, 5, size=(2000, 3))
+    score_src = Cloud(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)))
+    score_tgt = Cloud(transform_points(T, cloud), score_src.normals)
+    cfg = RegistrationConfig(coarse_method="multi", voxel_size=0.05)
+    res = estimate_coarse(src, dst, cfg, score_src, score_tgt)
+    assert len(res.hypotheses) > 1 and res.hypotheses[0] is res.transformation
+    re, te = registration_errors(res.transformation, T)
+    assert re < 0.5 and te < 0.02
+    with pytest.raises(ValueError, match="score"):
+        estimate_coarse(src, dst, cfg)
+
+
+def test_distinct_merges_near_duplicates() -> None:
+    """Candidates within both limits of a kept one are skipped; far ones are kept in order."""
+    a = np.eye(4)
+    b = make_transform(Rotation.from_euler("z", 1.0, degrees=True).as_matrix(), (0.01, 0.0, 0.0))
+    c = make_transform(Rotation.from_euler("z", 90.0, degrees=True).as_matrix(), (0.0, 0.0, 0.0))
+    d = make_transform(np.eye(3), (1.0, 0.0, 0.0))
+    assert distinct([a, b, c, d], 10, 5.0, 0.15) == [0, 2, 3]
+    assert distinct([a, b, c, d], 2, 5.0, 0.15) == [0, 2]
+
+
+def _street(rng: np.random.Generator) -> np.ndarray:
+    """A 30 x 30 m ground plane (0.25 m grid) with four boxes at asymmetric places."""
+    g = np.arange(-15, 15, 0.25)
+    gx, gy = np.meshgrid(g, g)
+    parts = [np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]]
+    for cx, cy, h in ((4.0, 2.0, 2.0), (7.0, -3.0, 1.5), (-2.0, 6.0, 3.0), (10.0, 8.0, 1.0)):
+        parts.append(np.c_[rng.uniform(cx - 1, cx + 1, 150), rng.uniform(cy - 1, cy + 1, 150), rng.uniform(0, h, 150)])
+    return np.vstack(parts)
+
+
+def test_structure_score_rejects_a_ground_aligned_flip() -> None:
+    """A pose flipped 180 deg about the ground normal keeps the ground aligned: plain fitness cannot tell it from the
+    truth, the structure score (source off its dominant plane) picks the truth."""
+    rng = np.random.default_rng(4)
+    world = _street(rng)
+    view = world[(world[:, 0] > -2) & (world[:, 0] < 12) & (np.abs(world[:, 1]) < 10)]
+    T = random_rigid(rng, 180.0, 2.0)  # source -> target
+    src = transform_points(np.linalg.inv(T), view)
+    normals = np.tile([0.0, 0.0, 1.0], (len(src), 1))
+    K, L = Cloud(src, normals), Cloud(world, np.tile([0.0, 0.0, 1.0], (len(world), 1)))
+    centre = view.mean(axis=0)
+    flip = make_transform(Rotation.from_euler("z", 180.0, degrees=True).as_matrix(), (0.0, 0.0, 0.0))
+    flip[:3, 3] = centre - flip[:3, :3] @ centre
+    wrong = flip @ T
+    _, plain = select_hypothesis(K, L, [wrong, T], 0.3)
+    assert abs(plain[0] - plain[1]) < 0.15  # the ground dominates plain fitness
+    keep = off_plane_mask(src, 0.1)
+    assert 0 < keep.sum() < len(src) and np.all(np.abs(view[~keep, 2]) < 0.1)
+    best, scores = select_hypothesis(structure_cloud(K, 0.1), L, [wrong, T], 0.3)
+    assert best == 1 and scores[1] > 0.9 and scores[0] < 0.5
+    assert scoring_source(K, RegistrationConfig(hypothesis_score="fitness")) is K
+
+
+def test_off_plane_mask_keeps_all_without_a_dominant_plane() -> None:
+    """A blob with no plane holding >= 10 % of it keeps every point."""
+    pts = np.random.default_rng(5).normal(size=(500, 3))
+    assert off_plane_mask(pts, 0.01).all()
+
+
+def test_lengths_follow_voxel_size_unless_set() -> None:
+    """Every absolute length scales with voxel_size; an explicit value wins; presets name the scales."""
+    indoor, outdoor = RegistrationConfig(), RegistrationConfig(voxel_size=0.3)
+    assert (indoor.source_max_range_m, indoor.feature_voxel_m, indoor.divergence_max_translation_m) == (6.0, 0.1, 0.25)
+    assert outdoor.source_max_range_m == pytest.approx(36.0) and outdoor.feature_voxel_m == pytest.approx(0.6)
+    assert outdoor.divergence_max_translation_m == pytest.approx(1.5)
+    assert RegistrationConfig(voxel_size=0.3, source_max_range=10.0).source_max_range_m == 10.0
+    assert RegistrationConfig.preset("outdoor").voxel_size == 0.3 and RegistrationConfig.preset("indoor").voxel_size == 0.05
+    assert outdoor.at_feature_grid().voxel_size == pytest.approx(0.6)
+    with pytest.raises(ValueError, match="preset"):
+        RegistrationConfig.preset("space")
+
+
+def test_auto_features_pick_by_scale() -> None:
+    """'auto': the learned network at indoor scale (its training grid), FPFH outdoors; 'hybrid' runs both."""
+    assert backend_kinds(RegistrationConfig()) == ["learned"]
+    assert backend_kinds(RegistrationConfig.preset("outdoor")) == ["fpfh"]
+    assert backend_kinds(RegistrationConfig(features="hybrid")) == ["fpfh", "learned"]
+    assert backend_kinds(RegistrationConfig(features="fpfh")) == ["fpfh"]
+
+
+def test_scaled_pair_with_scaled_voxel_gives_the_scaled_result() -> None:
+    """The pair x 6 registered with voxel_size x 6 (no other change) gives the same rotation and 6 x the translation."""
+    source, target, T = scene_pair(1)
+    base = register(source, target, RegistrationConfig(features="fpfh", seed=0))
+    big = register(6.0 * source, 6.0 * target, RegistrationConfig(voxel_size=0.3, features="fpfh", seed=0))
+    T6 = T.copy()
+    T6[:3, 3] *= 6.0
+    re1, te1 = registration_errors(base.transformation, T)
+    re6, te6 = registration_errors(big.transformation, T6)
+    assert re1 < 2.0 and te1 < 0.05, (re1, te1)
+    assert re6 < 2.0 and te6 < 6 * 0.05, (re6, te6)
+    re_d, te_d = registration_errors(big.transformation, np.diag([6.0, 6.0, 6.0, 1.0]) @ base.transformation
+                                     @ np.diag([1 / 6.0, 1 / 6.0, 1 / 6.0, 1.0]))
+    assert re_d < 1.0 and te_d < 6 * 0.03, (re_d, te_d)
