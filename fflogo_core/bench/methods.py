@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import importlib
 import logging
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -60,17 +61,37 @@ class OursRunner:
     overrides: tuple[tuple[str, Any], ...] = ()
 
     def __call__(self, source: np.ndarray, target: np.ndarray, seed: int, voxel: float) -> MethodOutput:
-        """Register with RegistrationConfig(voxel_size=voxel, features, refine, seed) and the overrides."""
+        """Register with RegistrationConfig(voxel_size=voxel, features, refine, seed) and the overrides.
+
+        Rows whose effective config is the same (e.g. the default 'auto' and the backend it picks) run once per
+        pair: a repeat returns the remembered output with base_cached, and the runner charges its seconds."""
         from .. import RegistrationConfig, register
+        from ..features import backend_kinds
 
         cfg = RegistrationConfig(voxel_size=voxel, features=self.features, refine=self.refine, seed=int(seed),
                                  **dict(self.overrides))
+        kinds = backend_kinds(cfg)
+        effective = replace(cfg, features=kinds[0]) if len(kinds) == 1 else cfg
+        key = (repr(effective), peers.fingerprint(source), peers.fingerprint(target))
+        hit = _OURS_MEMO.get(key)
+        if hit is not None:
+            out, seconds = hit
+            return MethodOutput(out.transformation.copy(), {**out.timings, "base_s": seconds},
+                                {**out.extra, "base_cached": True})
+        t0 = time.perf_counter()
         res = register(source, target, cfg)
         keys = ("fitness", "inlier_rmse", "num_correspondences", "num_inliers", "num_coupled_target", "refine_method",
                 "hypothesis")
         extra = {k: getattr(res, k) for k in keys if hasattr(res, k)}
         timings = {k: float(v) for k, v in (getattr(res, "timings", None) or {}).items()}
-        return MethodOutput(np.asarray(res.transformation, dtype=np.float64), timings, extra)
+        out = MethodOutput(np.asarray(res.transformation, dtype=np.float64), timings, extra)
+        _OURS_MEMO[key] = (out, time.perf_counter() - t0)
+        while len(_OURS_MEMO) > peers.MEMO_SIZE:
+            _OURS_MEMO.pop(next(iter(_OURS_MEMO)))
+        return out
+
+
+_OURS_MEMO: dict[tuple, tuple[MethodOutput, float]] = {}  # (effective config, clouds) -> (output, seconds)
 
 
 def _learned_weights(mod: Any, weights_path: str | None) -> bool:
