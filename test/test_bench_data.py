@@ -69,3 +69,41 @@ def test_cli_end_to_end_real_npy(tmp_path: Path) -> None:
                               "--method-timeout", "gmmreg=15", "--no-progress"])
     with pytest.raises(ValueError, match="not in this run"):
         cli.run(typo)  # a limit for a method the run does not have is a mistake, not a silent no-op
+
+
+def test_kitti_sl_sets_move_the_source_and_keep_the_ground_truth(tmp_path: Path) -> None:
+    """A KITTI-SL folder is detected (outdoor voxel, KITTI thresholds first); each of its R motions moves the
+    source by a fixed seeded rigid motion, and the ground truth still maps the moved source onto the target."""
+    from fflogo_core.bench.sets import KITTI, PAPER, detect, set_refs
+
+    lidar = _cloud(7, 400) * 10.0
+    T_gt = random_rigid(np.random.default_rng(8), 30.0, 1.0)  # maps lidar onto the stereo frame (3DCSR)
+    d = tmp_path / "kitti_sl" / "kinect_lidar" / "kitti" / "000001"
+    write_cloud(d / "lidar.ply", lidar)
+    write_cloud(d / "kinect.ply", transform_points(T_gt, lidar))
+    np.savetxt(d / "T_gt.txt", T_gt)
+    s = detect(tmp_path / "kitti_sl", motions=3)
+    assert (s.layout, s.voxel, s.thresholds) == ("kitti-sl", 0.3, (KITTI, PAPER))
+    refs = set_refs(s)
+    assert [r.name for r in refs] == [f"kitti_sl/kinect_lidar/kitti/000001/m{k}" for k in range(3)]
+    pairs = [load_pair(r) for r in refs]
+    for p in pairs:
+        np.testing.assert_allclose(transform_points(p.T_source_to_target, p.source), p.target, atol=1e-3)
+    assert not np.allclose(pairs[0].source, pairs[1].source)
+    np.testing.assert_allclose(load_pair(refs[1]).source, pairs[1].source)  # fixed seed per pair and motion
+
+
+def test_ours_rows_with_one_effective_config_run_once(tmp_path: Path) -> None:
+    """'auto' at outdoor scale is the FPFH backend: its row reuses the FPFH row's output and reports base_cached."""
+    from fflogo_core.bench.methods import OursRunner, _OURS_MEMO
+    from test_reg_helpers import scene_pair
+
+    _OURS_MEMO.clear()
+    source, target, _ = scene_pair(3)
+    first = OursRunner("fpfh", "none")(source * 6.0, target * 6.0, 0, 0.3)
+    again = OursRunner("auto", "none")(source * 6.0, target * 6.0, 0, 0.3)
+    assert not first.extra.get("base_cached") and again.extra["base_cached"]
+    np.testing.assert_array_equal(first.transformation, again.transformation)
+    assert again.timings["base_s"] > 0
+    other = OursRunner("fpfh", "go")(source * 6.0, target * 6.0, 0, 0.3)
+    assert not other.extra.get("base_cached")

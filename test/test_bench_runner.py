@@ -117,3 +117,18 @@ def test_pool_workers_die_with_the_bench_process() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "True"
+
+
+def test_variants_become_ours_rows_with_their_overrides() -> None:
+    """`--variant NAME:field=value,...` adds 'v-NAME' running register() with those fields; a typo is an error."""
+    from fflogo_core.bench.methods import variant_methods
+
+    (m,) = variant_methods(("c1000:num_correspondences=1000,refine=none,hypothesis_score=fitness",))
+    assert m.name == "v-c1000" and m.group == "ours" and m.label.startswith("FF (auto")
+    assert m.run.refine == "none" and dict(m.run.overrides) == {"num_correspondences": 1000,
+                                                                "hypothesis_score": "fitness"}
+    assert [x.name for x in resolve(["icp"], None, ("a:refine=go",))] == ["icp", "v-a"]
+    with pytest.raises(ValueError, match="num_corespondences"):
+        variant_methods(("typo:num_corespondences=5",))
+    with pytest.raises(ValueError, match="--variant"):
+        variant_methods(("bad:novalue",))

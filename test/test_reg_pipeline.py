@@ -63,3 +63,20 @@ def test_register_cli_prints_matrix_and_json(tmp_path: Path, capsys: pytest.Capt
     data = json.loads(out[out.index("{") :])
     assert np.asarray(data["transformation"]).shape == (4, 4) and data["refine_method"] == "go"
     assert main(["register", str(tmp_path / "missing.npy"), str(tmp_path / "b.ply")]) == 1
+
+
+KITTI = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "kitti_sl_dev"
+
+
+@pytest.mark.skipif(not KITTI.is_dir(), reason="../shared/data/real/kitti_sl_dev absent")
+def test_real_kitti_stereo_to_lidar_with_the_outdoor_preset() -> None:
+    """Real KITTI stereo vs the real Velodyne scan, source moved by the bench's seeded motion: the outdoor preset
+    (voxel 0.3 m, no other change) registers it within KITTI's RE < 5 deg / TE < 2 m."""
+    from fflogo_core.bench.sets import detect, set_refs
+    from fflogo_core.bench.data import load_pair
+
+    ref = next(r for r in set_refs(detect(KITTI, motions=1)) if "000095" in r.name)
+    pair = load_pair(ref)
+    res = register(pair.source, pair.target, RegistrationConfig.preset("outdoor"))
+    re, te = registration_errors(res.transformation, pair.T_source_to_target)
+    assert re < 5.0 and te < 2.0, (re, te, res.refine_method)

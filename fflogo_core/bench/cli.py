@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=0.0, help="seconds per method call, 0 = none")
     parser.add_argument("--method-timeout", action="append", default=[], metavar="NAME=SECONDS",
                         help="timeout of one method instead of --timeout (repeatable), e.g. gmmreg=15")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME:FIELD=VALUE,...",
+                        help="extra FF-LOGO row 'v-NAME' with RegistrationConfig overrides (repeatable), e.g. "
+                             "c1000:num_correspondences=1000 or ff-ransac:refine=none,coarse_method=ransac")
     parser.add_argument("--weights", default=None, help="learned-backend weights (.pt); enables the *-learned methods")
     parser.add_argument("--resume", action="store_true", help="append to an existing results.csv, skipping done rows")
     parser.add_argument("--report-only", action="store_true", help="rewrite results.md/png from results.csv")
@@ -119,17 +122,18 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark and write results.csv, results.md, results.png and run.json under --out."""
     names = [n for item in (args.methods or []) for n in item.split(",") if n] or None
     if args.list_methods:
-        for m in all_methods(args.weights).values():
+        for m in all_methods(args.weights, tuple(args.variant)).values():
             print(f"{m.name:16s} {'randomised' if m.randomised else 'deterministic':13s} "
                   f"{'(optional) ' if m.optional else ''}{m.label}")
         return 0
     if args.out is None:
         raise ValueError("--out DIR is required")
-    methods = resolve(names, args.weights)
+    variants = tuple(args.variant)
+    methods = resolve(names, args.weights, variants)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
-    labels = {m.name: m.label for m in all_methods(args.weights).values()}
+    labels = {m.name: m.label for m in all_methods(args.weights, variants).values()}
     command = "fflogo " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     header = f"Command: `{command}`"
     if not args.report_only:
@@ -142,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = RunConfig(voxel=args.voxel, runs=args.runs, seed=args.seed, workers=args.workers,
                         timeout_s=args.timeout, method_timeouts=limits,
                         progress=not args.no_progress, weights_path=args.weights,
-                        set_thresholds={s.name: s.thresholds[0] for s in sets})
+                        set_thresholds={s.name: s.thresholds[0] for s in sets}, variants=variants)
         info = {"command": command, "datasets": [str(d) for d in args.dataset], "sets": [s.to_dict() for s in sets],
                 "layout": args.layout, "pairs": len(refs),
                 "methods": [m.name for m in methods], "config": {k: v for k, v in vars(cfg).items()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib
+import json
 import logging
 import time
 from dataclasses import dataclass, field, replace
@@ -208,16 +209,47 @@ def _logo_ablation() -> list[Method]:
                    optional=True) for key, (label, over) in LOGO_ABLATION.items()]
 
 
-def all_methods(weights_path: str | None = None) -> dict[str, Method]:
-    """Every method available now, by name, in table order (weights_path: learned-backend weights to use)."""
+def _value(text: str) -> Any:
+    """A variant's field value: JSON (numbers, true/false, lists) or else the plain string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def variant_methods(specs: tuple[str, ...], weights_path: str | None = None) -> list[Method]:
+    """Ours with RegistrationConfig overrides from `NAME:field=value,...` specs (refine / features fields pick the
+    mode and backend; default logo / auto), named 'v-NAME'; unknown fields raise ValueError."""
+    from ..config import RegistrationConfig, reject_unknown_keys
+
+    out = []
+    for spec in specs:
+        name, _, body = spec.partition(":")
+        fields = dict(item.split("=", 1) for item in body.split(",") if "=" in item)
+        if not name or any("=" not in item for item in body.split(",") if item):
+            raise ValueError(f"--variant expects NAME:field=value,..., got {spec!r}")
+        values = {k.strip(): _value(v.strip()) for k, v in fields.items()}
+        reject_unknown_keys(RegistrationConfig, values)
+        refine, features = values.pop("refine", "logo"), values.pop("features", "auto")
+        over = (("weights_path", weights_path),) if weights_path else ()
+        mode = {r: label for r, label in OURS_REFINE.values()}.get(refine, refine)
+        out.append(Method(f"v-{name}", f"{mode} ({features}, {body})",
+                          True, OursRunner(features, refine, over + tuple(sorted(values.items()))), "ours"))
+    return out
+
+
+def all_methods(weights_path: str | None = None, variants: tuple[str, ...] = ()) -> dict[str, Method]:
+    """Every method available now, by name, in table order (weights_path: learned-backend weights to use;
+    variants: `--variant` specs, see variant_methods)."""
     ours = (_our_methods(feature_backends(weights_path), weights_path) + _coarse_ablation(weights_path)
-            + _front_end_ablation() + _logo_ablation())
+            + _front_end_ablation() + _logo_ablation() + variant_methods(variants, weights_path))
     return {m.name: m for m in _peer_methods() + ours}
 
 
-def resolve(names: list[str] | None, weights_path: str | None = None) -> list[Method]:
-    """Methods for CLI names; groups 'default', 'all', 'peers', 'ours'; unknown names raise ValueError."""
-    available = all_methods(weights_path)
+def resolve(names: list[str] | None, weights_path: str | None = None, variants: tuple[str, ...] = ()) -> list[Method]:
+    """Methods for CLI names; groups 'default', 'all', 'peers', 'ours'; unknown names raise ValueError; every
+    variant is added at the end."""
+    available = all_methods(weights_path, variants)
     if not names:
         names = ["default"]
     chosen: list[Method] = []
@@ -234,4 +266,5 @@ def resolve(names: list[str] | None, weights_path: str | None = None) -> list[Me
             raise ValueError(f"unknown method {name!r}; available: {', '.join(available)} "
                              "(groups: default, all, peers, ours)")
         chosen.extend(m for m in group if m not in chosen)
+    chosen.extend(m for m in variant_methods(variants, weights_path) if m.name not in {c.name for c in chosen})
     return chosen

@@ -44,6 +44,7 @@ class RunConfig:
     weights_path: str | None = None  # learned-backend weights (None: the package default, if present)
     thresholds: Thresholds = field(default_factory=Thresholds)
     set_thresholds: dict[str, Thresholds] = field(default_factory=dict)  # primary thresholds per set (recalled column)
+    variants: tuple[str, ...] = ()  # --variant specs (methods.variant_methods), rebuilt in each pool worker
 
 
 @dataclass
@@ -131,7 +132,7 @@ def run_method(method: Method, source: np.ndarray, target: np.ndarray, T_gt: np.
 def run_pair(ref: PairRef, index: int, method_names: list[str], cfg: RunConfig,
              done: frozenset[tuple[str, int]] = frozenset(), methods: dict[str, Method] | None = None) -> list[Row]:
     """Every method (and run) on one pair; a pair that cannot be read yields a failure row per method/run."""
-    methods = methods or all_methods(cfg.weights_path)
+    methods = methods or all_methods(cfg.weights_path, cfg.variants)
     t0 = time.perf_counter()
     try:
         pair = load_pair(ref)
