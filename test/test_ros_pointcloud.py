@@ -146,6 +146,9 @@ def test_truncated() -> None:
     msg = pc.xyz_to_cloud(_points(10))
     msg.width, msg.row_step = 11, 11 * msg.point_step
     assert _category(msg) == pc.TRUNCATED
+    msg = pc.xyz_to_cloud(_points(10))
+    msg.point_step = 2**31 + 16  # numpy cannot build such a record dtype ("integer won't fit into a C int")
+    assert _category(msg) == pc.TRUNCATED
 
 
 def test_empty_and_all_invalid() -> None:
