@@ -88,7 +88,7 @@ fflogo_localizer:
       planar_max_tilt_deg: 10.0  # reject global hypotheses tilted more than this (deg) from the map's +z (0.0 = None)
     registration:
       voxel_size: 0.05  # FF-LOGO isopycnic voxel (m)
-      features: "auto"  # feature backend: 'fpfh' or 'learned'
+      features: "auto"  # feature backend: 'auto' (learned at indoor scale, FPFH outdoors), 'fpfh', 'learned' or 'hybrid'
       refine: "logo"  # refinement: 'logo', 'go' or 'none'
       normal_radius_factor: 2.0  # RegistrationConfig.normal_radius_factor (see its comment in fflogo_core)
       normal_max_nn: 30  # RegistrationConfig.normal_max_nn (see its comment in fflogo_core)
@@ -104,7 +104,7 @@ fflogo_localizer:
       max_match_points: 5000  # RegistrationConfig.max_match_points (see its comment in fflogo_core)
       mutual_topk: 0  # RegistrationConfig.mutual_topk (see its comment in fflogo_core) (0 = None)
       min_mutual_matches: 30  # RegistrationConfig.min_mutual_matches (see its comment in fflogo_core)
-      coarse_method: "multi"  # coarse pose from correspondences: 'ransac' or 'lgr'
+      coarse_method: "multi"  # coarse pose: 'multi' (verified hypotheses), 'ransac' or 'lgr' (one T_c)
       coarse_inlier_factor: 1.5  # RegistrationConfig.coarse_inlier_factor (see its comment in fflogo_core)
       ransac_max_iterations: 100000  # RegistrationConfig.ransac_max_iterations (see its comment in fflogo_core)
       ransac_confidence: 0.999  # RegistrationConfig.ransac_confidence (see its comment in fflogo_core)

@@ -104,11 +104,11 @@ LOCALIZER_PARAMS: dict[str, str] = {
 # and the fallback; defaults from LocalizerConfig().registration).
 REGISTRATION_PARAMS: dict[str, str] = {
     "voxel_size": "FF-LOGO isopycnic voxel (m)",
-    "features": "feature backend: 'fpfh' or 'learned'",
+    "features": "feature backend: 'auto' (learned at indoor scale, FPFH outdoors), 'fpfh', 'learned' or 'hybrid'",
     "weights_path": "weights of the learned backend",
     "device": "torch device of the learned backend",
     "num_correspondences": "FF correspondences budget",
-    "coarse_method": "coarse pose from correspondences: 'ransac' or 'lgr'",
+    "coarse_method": "coarse pose: 'multi' (verified hypotheses), 'ransac' or 'lgr' (one T_c)",
     "refine": "refinement: 'logo', 'go' or 'none'",
 }
 
