@@ -59,11 +59,13 @@ class RegistrationConfig:
     # FF: features, matching, coarse pose
     # beyond the paper, the cross-modality front end (each measured in BENCHMARKS.md; 0/False = the paper's pipeline;
     # on 16 simulated benchmark pairs FF recall went from 2/16 (paper) to 10/16 with all three on):
-    source_max_range: float | None = None  # (None: 120 x voxel = 6 m indoors) drop source points farther than this from the sensor (stereo sigma_z grows ~z^2)
+    # drop source points farther than this from the sensor (stereo sigma_z grows ~z^2); None: 120 x voxel (6 m indoors)
+    source_max_range: float | None = None
     source_outlier_filter: bool = True  # statistical outlier removal on K^ (stereo flying pixels at depth edges)
     outlier_nb_neighbors: int = 20
     outlier_std_ratio: float = 2.0
-    feature_voxel_size: float | None = None  # (None: 2 x voxel) FF stage (features, matching, T_c) on this grid; 0 = voxel_size
+    # the FF stage (features, matching, T_c) runs on this grid; None: 2 x voxel; 0 = voxel_size
+    feature_voxel_size: float | None = None
     fpfh_radius_factor: float = 5.0
     fpfh_max_nn: int = 100
     fpfh_extra_radius_factors: tuple[float, ...] = ()  # beyond the paper: multi-scale FPFH, one block per radius
@@ -116,7 +118,8 @@ class RegistrationConfig:
     min_patch_fitness: float = 0.2  # patch ICP fitness below this -> patch dropped (0 disables)
     patch_weighting: str = "fitness"  # fusion weight per patch: "fitness" (its ICP overlap) or "none" (paper)
     divergence_check: bool = True
-    divergence_max_translation: float | None = None  # (None: 5 x voxel) key point moved farther from its T_c position -> diverged
+    # key point moved farther than this from its T_c position -> diverged; None: 5 x voxel
+    divergence_max_translation: float | None = None
     divergence_max_rotation_deg: float = 10.0
     logo_select: bool = True  # beyond the paper: T_f and each converged patch's T_key,n compete on global fitness on L^
     logo_polish: bool = True  # beyond the paper: one GO pass from LOGO's pose (local basin, then global accuracy)

@@ -113,11 +113,12 @@ def register(
     timings["matching"] = time.perf_counter() - t
     t = time.perf_counter()
     multi = cfg.coarse_method == "multi"
-    coarse = estimate_coarse(src_m, dst_m, ff_cfg, scoring_source(K_f, ff_cfg, cfg.coarse_score) if multi else None, L_f if multi else None)
+    coarse = estimate_coarse(src_m, dst_m, ff_cfg, scoring_source(K_f, ff_cfg, cfg.coarse_score) if multi else None,
+                             L_f if multi else None)
     timings["coarse"] = time.perf_counter() - t
     hyps = coarse.hypotheses[: max(1, cfg.refine_hypotheses)] if cfg.refine != "none" else [coarse.transformation]
     t = time.perf_counter()
-    score_K = scoring_source(K, cfg) if cfg.refine != "none" else K
+    score_K = scoring_source(K, cfg) if len(hyps) > 1 or _logo_selects(cfg) else K
     threshold = ff_cfg.coarse_inlier_factor * ff_cfg.voxel_size
     couplings = [feature_coupled_target(L, dst_m[inlier_mask(T_h, src_m, dst_m, threshold)], cfg) for T_h in hyps]
     timings["coupling"] = time.perf_counter() - t
@@ -136,6 +137,11 @@ def register(
     log.debug("register: %d corr, %d inliers, |L~|=%d, %s, %.3fs", n_corr, coarse.num_inliers,
               len(L_tilde.points), refined.method, timings["total"])
     return result
+
+
+def _logo_selects(cfg: RegistrationConfig) -> bool:
+    """Whether refinement scores hypotheses on the source (LOGO with logo_select); else no scoring cloud is needed."""
+    return cfg.refine == "logo" and cfg.logo_select
 
 
 def _matches(feats_s: Features, feats_t: Features, cfg: RegistrationConfig, rng: np.random.Generator
@@ -182,7 +188,7 @@ def refine_from(
     t_all = time.perf_counter()
     K, L = _sample_pair(source, target, cfg, timings)
     t = time.perf_counter()
-    refined = refine(K, L, T_init, cfg, score_source=scoring_source(K, cfg))
+    refined = refine(K, L, T_init, cfg, score_source=scoring_source(K, cfg) if _logo_selects(cfg) else None)
     timings["refine"] = time.perf_counter() - t
     result = _result(K, L, refined, T_init, 0, cfg, timings, t_all)
     result.num_coupled_target = len(L.points)

@@ -138,3 +138,12 @@ def test_scaled_pair_with_scaled_voxel_gives_the_scaled_result() -> None:
     re_d, te_d = registration_errors(big.transformation, np.diag([6.0, 6.0, 6.0, 1.0]) @ base.transformation
                                      @ np.diag([1 / 6.0, 1 / 6.0, 1 / 6.0, 1.0]))
     assert re_d < 1.0 and te_d < 6 * 0.03, (re_d, te_d)
+
+
+def test_make_backend_resolves_auto_and_refuses_hybrid() -> None:
+    """make_backend follows 'auto' to one backend; 'hybrid' is two and needs backend_kinds."""
+    from fflogo_core.features import FPFHBackend, make_backend
+
+    assert isinstance(make_backend(RegistrationConfig.preset("outdoor")), FPFHBackend)
+    with pytest.raises(ValueError, match="backend_kinds"):
+        make_backend(RegistrationConfig(features="hybrid"))

@@ -25,10 +25,15 @@ def backend_kinds(config: "RegistrationConfig") -> list[str]:  # noqa: F821
 
 
 def make_backend(config: "RegistrationConfig") -> FeatureBackend:  # noqa: F821
-    """The backend named by config.features; the learned one is `features.learned.LearnedBackend.from_config`."""
-    if config.features == "fpfh":
+    """The backend config.features names ('auto' resolved by scale); the learned one is
+    `features.learned.LearnedBackend.from_config`. 'hybrid' is two backends: use backend_kinds."""
+    kinds = backend_kinds(config)
+    if len(kinds) != 1:
+        raise ValueError(f"features {config.features!r} runs {kinds}: make one backend per kind (backend_kinds)")
+    kind = kinds[0]
+    if kind == "fpfh":
         return FPFHBackend.from_config(config)
-    if config.features == "learned":
+    if kind == "learned":
         from . import learned  # imported lazily: torch is heavy
 
         cls = getattr(learned, "LearnedBackend")
