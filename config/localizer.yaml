@@ -15,7 +15,12 @@ fflogo_localizer:
       xyz: [0.25, 0.0, 0.55]  # sensor_frame origin in base_frame, metres (T_base_sensor translation)
       rpy: [-1.7104226669544431, 0.0, -1.5707963267948963]  # sensor_frame orientation in base_frame, roll/pitch/yaw radians (URDF/ROS fixed-axis x-y-z)
     topics:
-      input: "/stereo/points"  # input sensor_msgs/PointCloud2 (sensor-data QoS, keep last 1)
+      input: "/stereo/points"  # input sensor_msgs/PointCloud2 (QoS: input_qos.*)
+    input_qos:
+      reliability: "auto"  # input QoS reliability: 'auto' (reliable when every publisher of topics.input offers it, as camera drivers do by default, else best effort; re-checked every second), 'reliable' or 'best_effort'. Large clouds (VGA, 720p) are lost over best effort; a reliable subscriber cannot hear a best-effort publisher
+      depth: 1  # input queue depth (keep last); the worker takes the newest cloud anyway
+    map_descriptor_cache: true  # cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the descriptor settings change); false computes them at every start
+    topics:
       pose: "/fflogo/pose"  # output geometry_msgs/PoseStamped: pose of base_frame in map_frame
       pose_with_covariance: "/fflogo/pose_with_covariance"  # output geometry_msgs/PoseWithCovarianceStamped (covariance from the point-to-plane normal equations)
       map: "/fflogo/map"  # latched map sensor_msgs/PointCloud2 (reliable, transient local)
@@ -51,7 +56,14 @@ fflogo_localizer:
       map_normal_max_nn: 30  # normal estimation neighbours on the map
       crop_radius: 10.0  # local map crop radius (m) around the predicted pose while tracking
       crop_margin: 1.0  # extra crop margin (m)
-      tracking_refiner: "icp"  # tracking refinement: 'icp' (point-to-plane) or 'logo'
+      tracking_refiner: "ff_logo"  # tracking: 'ff_logo' (FF on the map crop + LOGO, default), 'logo' or 'icp' (from the prediction)
+      ff_max_points: 800  # FF per frame: most frame points matched
+      ff_search_radius: 1.5  # FF per frame: each frame point is matched within this radius (m) of its predicted place
+      ff_search_max_nn: 256  # FF per frame: most map descriptors compared per frame point
+      ff_correspondences: 500  # FF per frame: mutual matches kept
+      ff_tracking_seeds: 64  # LocalizerConfig.ff_tracking_seeds (see its comment in fflogo_core)
+      ff_hypotheses: 8  # FF per frame: coarse poses scored next to the prediction
+      logo_patch_points: 300  # LOGO per frame: most points per key-region patch ICP (0 = all)
       icp_max_distance: 0.3  # tracking ICP correspondence distance (m)
       icp_max_iterations: 10  # tracking ICP iterations
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)
@@ -61,7 +73,9 @@ fflogo_localizer:
       max_inlier_rmse: 0.07  # gate: reject a result whose inlier RMSE (m) is above this
       max_jump_translation: 0.25  # gate: reject a tracking result farther (m) from the prediction than this
       max_jump_rotation_deg: 15.0  # gate: reject a tracking result rotated (deg) from the prediction more than this
-      fallback: "planar"  # LocalizerConfig.fallback (see its comment in fflogo_core)
+      max_speed: 2.0  # jump limit grows by this speed (m/s) times the time since the last accepted pose
+      max_yaw_rate_deg: 120.0  # rotation jump limit grows by this rate (deg/s) times the time since the last accepted pose
+      fallback: "none"  # LocalizerConfig.fallback (see its comment in fflogo_core)
       fitness_consistency: 0.95  # LocalizerConfig.fitness_consistency (see its comment in fflogo_core)
       fitness_drop_ratio: 0.8  # LocalizerConfig.fitness_drop_ratio (see its comment in fflogo_core)
       fallback_radius: 1.0  # LocalizerConfig.fallback_radius (see its comment in fflogo_core)
@@ -71,7 +85,7 @@ fflogo_localizer:
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized
       max_translation_std: 0.0  # gate on the largest translational std (m) of the covariance (0.0 = None)
       max_prediction_dt: 1.0  # gaps longer than this (s) predict no motion instead of extrapolating
-      global_method: "planar"  # LocalizerConfig.global_method (see its comment in fflogo_core)
+      global_method: "planar"  # global localization: 'ff_logo' (FF on every map crop) or 'planar' (correlative search)
       planar_base_height: 0.0  # LocalizerConfig.planar_base_height (see its comment in fflogo_core)
       global_min_fitness: 0.7  # LocalizerConfig.global_min_fitness (see its comment in fflogo_core)
       global_ambiguity_ratio: 0.85  # LocalizerConfig.global_ambiguity_ratio (see its comment in fflogo_core)
@@ -81,8 +95,8 @@ fflogo_localizer:
       global_grid_stride: 6.0  # global localization: grid stride (m) of candidate crops
       global_min_crop_points: 500  # global localization: skip candidate crops with fewer map points
       global_max_candidates: 64  # global localization: most candidate crops tried per frame
-      global_coarse_voxel: 0.25  # global localization: FPFH voxel (m) for ranking map crops
-      global_ransac_iterations: 20000  # global localization: RANSAC iterations per candidate crop
+      global_ff_hypotheses: 3  # global localization: FF coarse poses per map crop
+      global_polish_top: 8  # global localization: ICP-polish only this many best-ranked FF poses
       global_initial_pose_radius: 3.0  # crop radius (m) around an initial pose
       global_top_k: 0  # global localization: FF-LOGO on up to this many best-ranked crops
       planar_max_tilt_deg: 10.0  # reject global hypotheses tilted more than this (deg) from the map's +z (0.0 = None)

@@ -136,18 +136,25 @@ def distinct(hyps: list[np.ndarray], limit: int, min_rotation_deg: float, min_tr
     return kept
 
 
-def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
-                 score_source: Cloud, score_target: Cloud) -> tuple[list[np.ndarray], list[float]]:
-    """Several coarse hypotheses (RANSAC's and the distinct best local ones, refitted), ranked by their score of
-    score_source against score_target (verify.py); returns (hypotheses, scores), best first."""
+def coarse_candidates(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
+                      limit: int | None = None) -> list[np.ndarray]:
+    """Distinct coarse hypotheses (RANSAC's first when enabled, then local groups by loss), refitted on their
+    inliers, at most limit (default config.coarse_hypotheses); unscored."""
     hyps, loss = lgr_hypotheses(src, dst, threshold, config.lgr_num_seeds, config.lgr_group_size)
     ranked = [hyps[i] for i in np.argsort(loss, kind="stable")]
     if config.coarse_ransac_candidate:
         ranked.insert(0, ransac_coarse(src, dst, threshold, config.ransac_max_iterations, config.ransac_confidence,
                                        config.ransac_edge_ratio, config.seed))
-    keep = distinct(ranked, config.coarse_hypotheses, config.distinct_rotation_deg,
+    keep = distinct(ranked, config.coarse_hypotheses if limit is None else limit, config.distinct_rotation_deg,
                     config.distinct_translation_factor * config.voxel_size)
-    cands = [refit(ranked[i], src, dst, threshold, config.lgr_refine_iterations) for i in keep]
+    return [refit(ranked[i], src, dst, threshold, config.lgr_refine_iterations) for i in keep]
+
+
+def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
+                 score_source: Cloud, score_target: Cloud) -> tuple[list[np.ndarray], list[float]]:
+    """Several coarse hypotheses (coarse_candidates), ranked by their score of score_source against score_target
+    (verify.py); returns (hypotheses, scores), best first."""
+    cands = coarse_candidates(src, dst, threshold, config)
     _, scores = select_hypothesis(score_source, score_target, cands, config.hypothesis_distance_factor * config.voxel_size)
     order = np.argsort(-np.asarray(scores), kind="stable")
     log.debug("coarse multi: %d hypotheses, best scores %s", len(cands), np.round(np.asarray(scores)[order[:5]], 3))

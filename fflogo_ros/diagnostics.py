@@ -47,6 +47,7 @@ class FrameStats:
     alignment_ms: float = float("nan")
     last_stamp: Time = field(default_factory=Time)
     last_outcome: str = ""  # what happened to the frame at last_stamp: "malformed" or "processed"
+    input_reliability: str = ""  # QoS reliability of the current input subscription
     _recent: deque = field(default_factory=deque)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -114,6 +115,7 @@ class FrameStats:
                 "malformed_categories": ",".join(f"{k}={v}" for k, v in sorted(self.malformed_by_category.items())),
                 "last_stamp": f"{self.last_stamp.sec}.{self.last_stamp.nanosec:09d}",
                 "last_outcome": self.last_outcome,
+                "input_reliability": self.input_reliability,
             }
             message = self.status if failure == NONE else f"{self.status}: {failure}"
         status = DiagnosticStatus(level=level, name=STATUS_NAME, message=message, hardware_id=hardware_id,

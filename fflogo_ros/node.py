@@ -29,6 +29,7 @@ from std_srvs.srv import Trigger
 from fflogo_core.geometry import invert, to_o3d, transform_points
 from fflogo_core.io import read_cloud
 from fflogo_core.localization import Estimate, Localizer
+from fflogo_core.localization.descriptors import cache_path_for
 
 from . import diagnostics as diag
 from .convert import covariance_to_msg, matrix_to_pose_msg, pose_msg_to_matrix, stamp_to_sec
@@ -81,12 +82,27 @@ def latched_qos() -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def input_qos() -> QoSProfile:
-    """Sensor-data QoS (best effort) with keep last 1, so stale frames are dropped while the node is busy."""
-    qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST)
-    qos.reliability = qos_profile_sensor_data.reliability
+RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+
+
+def input_qos(reliability: ReliabilityPolicy, depth: int = 1) -> QoSProfile:
+    """Input QoS: keep last depth (stale frames are dropped while the node is busy), volatile, given reliability."""
+    qos = QoSProfile(depth=max(int(depth), 1), history=HistoryPolicy.KEEP_LAST, reliability=reliability)
     qos.durability = qos_profile_sensor_data.durability
     return qos
+
+
+def choose_reliability(setting: str, offered: list[ReliabilityPolicy], current: ReliabilityPolicy | None) -> ReliabilityPolicy:
+    """Input reliability for the setting: fixed, or 'auto' = reliable when every publisher offers it, best effort
+    when any does not (a reliable subscriber cannot hear it); with no publisher, the current one (best effort first)."""
+    if setting in RELIABILITY:
+        return RELIABILITY[setting]
+    if setting != "auto":
+        raise ValueError(f"input_qos.reliability must be 'auto', 'reliable' or 'best_effort', got {setting!r}")
+    if not offered:
+        return current if current is not None else ReliabilityPolicy.BEST_EFFORT
+    reliable = all(r == ReliabilityPolicy.RELIABLE for r in offered)
+    return ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
 
 
 def load_map(path: str) -> np.ndarray:
@@ -114,10 +130,15 @@ class LocalizerNode(Node):
         cfg = s.localizer_config()
         self.map_points = load_map(s["map_path"])
         self.get_logger().info(f"map {s['map_path']}: {len(self.map_points)} points; building the localizer")
+        cache = cache_path_for(Path(s["map_path"]).expanduser()) if s["map_descriptor_cache"] else None
         try:
-            self.localizer = Localizer(self.map_points, cfg)
+            self.localizer = Localizer(self.map_points, cfg, descriptor_cache=cache)
         except ValueError as exc:  # e.g. too few valid map points
             raise MapError(f"map {s['map_path']!r} is unusable: {exc}") from exc
+        if self.localizer.engine is not None:
+            self.get_logger().info(f"map FF descriptors: {len(self.localizer.engine.map)} points, cache "
+                                   f"{self.localizer.descriptor_cache_status} ({cache}), "
+                                   f"{self.localizer.descriptor_seconds:.2f} s")
         self.T_sensor_base = invert(cfg.T_base_sensor)
         self._slot = LatestSlot()
         self._commands: list[tuple[str, np.ndarray | None]] = []
@@ -129,7 +150,11 @@ class LocalizerNode(Node):
         self.pose_cov_pub = self.create_publisher(PoseWithCovarianceStamped, s["topics.pose_with_covariance"], 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, s["topics.diagnostics"], 10)
         self.map_pub = self.create_publisher(PointCloud2, s["topics.map"], latched_qos())
-        self.create_subscription(PointCloud2, s["topics.input"], self._on_cloud, input_qos())
+        self._cloud_sub = None
+        self._reliability: ReliabilityPolicy | None = None
+        self._update_input_subscription()
+        if s["input_qos.reliability"] == "auto":
+            self.create_timer(1.0, self._update_input_subscription)
         self.create_subscription(PoseWithCovarianceStamped, s["topics.initialpose"], self._on_initialpose, 10)
         self.create_service(Trigger, s["services.relocalize"], self._on_relocalize)
         self.create_timer(max(float(s["diagnostics_period"]), 0.05), self._publish_diagnostics)
@@ -149,6 +174,23 @@ class LocalizerNode(Node):
             desc = ParameterDescriptor(description=p.description, dynamic_typing=dynamic)
             values[p.name] = self.declare_parameter(p.name, p.default, desc).value
         return Settings(values)
+
+    def _update_input_subscription(self) -> None:
+        """(Re)create the input subscription when the chosen reliability changes (see choose_reliability)."""
+        s = self.settings
+        offered = [i.qos_profile.reliability for i in self.get_publishers_info_by_topic(s["topics.input"])]
+        wanted = choose_reliability(s["input_qos.reliability"], offered, self._reliability)
+        if wanted == self._reliability:
+            return
+        if self._cloud_sub is not None:
+            self.destroy_subscription(self._cloud_sub)
+        self._cloud_sub = self.create_subscription(PointCloud2, s["topics.input"], self._on_cloud,
+                                                   input_qos(wanted, s["input_qos.depth"]))
+        self._reliability = wanted
+        name = "reliable" if wanted == ReliabilityPolicy.RELIABLE else "best_effort"
+        self.stats.input_reliability = name
+        self.get_logger().info(f"input {s['topics.input']}: {name} subscription (depth {s['input_qos.depth']}, "
+                               f"setting {s['input_qos.reliability']!r})")
 
     def _publish_map(self) -> None:
         """Publish the (voxelised) map once on the latched topic."""

@@ -38,7 +38,7 @@ from fflogo_core.io import read_cloud
 from . import bagio, scoring
 from .convert import pose_msg_to_matrix, stamp_to_ns
 from .diagnostics import values_of
-from .node import latched_qos
+from .node import RELIABILITY, choose_reliability, latched_qos
 
 log = logging.getLogger(__name__)
 REPO_PARAMS = Path(__file__).resolve().parents[1] / "config" / "localizer.yaml"
@@ -60,7 +60,10 @@ class ReplayOptions:
     initial_pose_from_gt: bool = False  # start the node from the first ground-truth pose (skips global search)
     domain_id: int | None = None  # None: $ROS_DOMAIN_ID, else a random one (isolates concurrent replays)
     startup_timeout: float = 180.0
-    frame_timeout: float = 300.0  # lockstep: longest wait for one frame (global localization); realtime: idle wait
+    # lockstep: longest wait for the node's answer to one frame (a global search at 720p takes seconds); a frame left
+    # unanswered is counted ('unanswered' in the summary) and the replay goes on. Realtime: the final idle wait.
+    frame_timeout: float = 60.0
+    publish_reliability: str = "reliable"  # QoS of the replayed clouds: 'reliable' (camera drivers' default) or 'best_effort'
     env: dict[str, str] = field(default_factory=dict)  # extra environment of the node process
 
 
@@ -78,8 +81,8 @@ class ReplayResult:
 class Recorder(Node):
     """Publishes the bag's clouds; records the node's poses and per-frame diagnostics."""
 
-    def __init__(self, context: rclpy.Context, topics: dict[str, str]) -> None:
-        """Create the cloud publisher and the pose / diagnostics / map subscribers."""
+    def __init__(self, context: rclpy.Context, topics: dict[str, str], reliability: str = "reliable") -> None:
+        """Create the cloud publisher (keep last 1, given reliability) and the pose / diagnostics / map subscribers."""
         super().__init__("fflogo_replay", context=context)
         self.cond = threading.Condition()
         self.poses: dict[int, np.ndarray] = {}
@@ -87,7 +90,7 @@ class Recorder(Node):
         self.latest: dict[str, str] = {}
         self.map_received = False
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.cloud_pub = self.create_publisher(PointCloud2, topics["input"], QoSProfile(depth=1))
+        self.cloud_pub = self.create_publisher(PointCloud2, topics["input"], QoSProfile(depth=1, reliability=RELIABILITY[reliability]))
         self.create_subscription(PoseStamped, topics["pose"], self._on_pose, deep)
         self.create_subscription(DiagnosticArray, topics["diagnostics"], self._on_diag, deep)
         self.create_subscription(PointCloud2, topics["map"], self._on_map, latched_qos())
@@ -175,6 +178,19 @@ def _node_command(opts: ReplayOptions, drive: bagio.Drive, params: Path, gt: dic
     return cmd + args
 
 
+def _expected_input_reliability(params: Path, opts: ReplayOptions) -> str:
+    """The input reliability the node settles on for this replay's publisher ('reliable' / 'best_effort')."""
+    import yaml  # noqa: PLC0415
+
+    from .params import NODE_NAME  # noqa: PLC0415
+
+    data = yaml.safe_load(params.read_text()) or {}
+    values = (data.get(NODE_NAME) or data.get("/**") or {}).get("ros__parameters", {})
+    setting = opts.overrides.get("input_qos.reliability") or values.get("input_qos", {}).get("reliability", "auto")
+    chosen = choose_reliability(str(setting).strip('"'), [RELIABILITY[opts.publish_reliability]], None)
+    return "reliable" if chosen == RELIABILITY["reliable"] else "best_effort"
+
+
 def _nearest(gt: dict[int, np.ndarray], stamps: np.ndarray, stamp: int, tol_ns: int = 20_000_000) -> np.ndarray | None:
     """Ground truth at stamp (exact, else the nearest within tol_ns)."""
     if stamp in gt:
@@ -186,8 +202,9 @@ def _nearest(gt: dict[int, np.ndarray], stamps: np.ndarray, stamp: int, tol_ns: 
     return gt[int(best)] if abs(int(best) - stamp) <= tol_ns else None
 
 
-def _publish_frames(opts: ReplayOptions, drive: bagio.Drive, rec: Recorder) -> list[int]:
-    """Publish the bag's clouds with their timing (or lockstep); return their header stamps in order."""
+def _publish_frames(opts: ReplayOptions, drive: bagio.Drive, rec: Recorder, alive: Any = lambda: True) -> list[int]:
+    """Publish the bag's clouds with their timing (or lockstep: each waits for its answer, at most frame_timeout,
+    and not at all once alive() is False); return their header stamps in order."""
     stamps: list[int] = []
     t0_wall = t0_bag = None
     for i, (t_bag, raw) in enumerate(bagio.iter_raw(drive.bag, bagio.CLOUD_TOPIC)):
@@ -203,8 +220,9 @@ def _publish_frames(opts: ReplayOptions, drive: bagio.Drive, rec: Recorder) -> l
                 time.sleep(delay)
         rec.cloud_pub.publish(raw)
         stamps.append(stamp)
-        if opts.rate <= 0 and not rec.wait_for(lambda s=stamp: s in rec.diags, opts.frame_timeout):
-            log.warning("frame %d (stamp %d): no report from the node within %.0f s", i, stamp, opts.frame_timeout)
+        if opts.rate <= 0 and not rec.wait_for(lambda s=stamp: s in rec.diags or not alive(), opts.frame_timeout):
+            log.warning("frame %d (stamp %d): no answer from the node within %.0f s; counted as unanswered",
+                        i, stamp, opts.frame_timeout)
     return stamps
 
 
@@ -293,7 +311,7 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
     log.info("replay %s (%d GT poses), domain %d: %s", drive.bag, len(gt), domain, " ".join(cmd))
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-    rec = Recorder(ctx, topics)
+    rec = Recorder(ctx, topics, opts.publish_reliability)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(rec)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -302,12 +320,14 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
     with log_path.open("w") as node_log:
         proc = subprocess.Popen(cmd, env=env, stdout=node_log, stderr=subprocess.STDOUT)
         try:
+            wanted = _expected_input_reliability(params, opts)
             ready = rec.wait_for(lambda: proc.poll() is not None or (
-                rec.latest and rec.map_received and rec.cloud_pub.get_subscription_count() > 0), opts.startup_timeout)
+                rec.latest and rec.map_received and rec.cloud_pub.get_subscription_count() > 0
+                and rec.latest.get("input_reliability", wanted) == wanted), opts.startup_timeout)
             if proc.poll() is not None or not ready:
                 raise RuntimeError(f"localizer node {'exited with ' + str(proc.returncode) if proc.poll() is not None else 'not ready'}"
                                    f"; log {log_path}:\n{log_path.read_text()[-3000:]}")
-            stamps = _publish_frames(opts, drive, rec)
+            stamps = _publish_frames(opts, drive, rec, lambda: proc.poll() is None)
             _wait_idle(rec, stamps[-1] if stamps else None, opts.frame_timeout)
             time.sleep(0.3)  # the last pose / diagnostics in flight
         finally:
@@ -320,6 +340,8 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
         final = dict(rec.latest)
     summary = scoring.summarize(rows)
     summary.update({f"node_{k}": int(v) for k, v in final.items() if k.startswith("frames_")})
+    if stamps and "node_frames_received" in summary:
+        summary["received_pct"] = 100.0 * summary["node_frames_received"] / len(stamps)
     files = _write_outputs(opts.out, rows, summary, drive, gt)
     files["node_log"] = log_path
     return ReplayResult(rows, summary, files, code, final)

@@ -23,6 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="extra node parameter (repeatable), as in --ros-args -p")
     parser.add_argument("--no-bag-map", action="store_true", help="keep map_path from the params file")
     parser.add_argument("--no-bag-extrinsic", action="store_true", help="keep extrinsic.* from the params file")
+    parser.add_argument("--frame-timeout", type=float, default=60.0,
+                        help="lockstep: seconds to wait for the node's answer to a frame before counting it unanswered")
+    parser.add_argument("--publish-qos", choices=["reliable", "best_effort"], default="reliable",
+                        help="reliability of the replayed clouds (camera drivers publish reliable by default)")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS_DOMAIN_ID of the replay (default: $ROS_DOMAIN_ID, else a random one)")
 
@@ -42,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
                          initial_pose_from_gt=args.initial_pose_from_gt,
                          node_cmd=shlex.split(args.node_cmd) if args.node_cmd else None, overrides=overrides,
                          use_bag_map=not args.no_bag_map, use_bag_extrinsic=not args.no_bag_extrinsic,
-                         domain_id=args.domain_id)
+                         domain_id=args.domain_id, frame_timeout=args.frame_timeout,
+                         publish_reliability=args.publish_qos)
     result = run_replay(opts)
     print(format_summary(result.summary))
     for name, path in result.files.items():

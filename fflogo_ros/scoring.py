@@ -20,7 +20,7 @@ class FrameRow:
 
     index: int
     stamp_ns: int
-    status: str = "unhandled"  # from the node's diagnostics: tracking / rejected / lost / initializing / malformed
+    status: str = "unanswered"  # from the node's diagnostics: tracking / rejected / lost / initializing / malformed
     mode: str = ""
     failure: str = ""
     fitness: float = float("nan")
@@ -71,7 +71,7 @@ def summarize(rows: list[FrameRow]) -> dict[str, float | int]:
         "latency_p50_ms": _pct(lat, 50), "latency_p95_ms": _pct(lat, 95),
         "tracking_p50_ms": _pct(track, 50), "tracking_p95_ms": _pct(track, 95),
         "global_p50_ms": _pct(glob, 50), "global_max_ms": _pct(glob, 100),
-        "unhandled": sum(r.status == "unhandled" for r in rows),
+        "unanswered": sum(r.status == "unanswered" for r in rows),  # no answer from the node (lockstep: waited frame_timeout)
         "malformed": sum(r.status == "malformed" for r in rows),
         "flagged": sum(r.status in ("rejected", "lost") for r in rows),
     }

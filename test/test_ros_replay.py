@@ -54,7 +54,7 @@ def test_replay_malformed_bag(tmp_path: Path) -> None:
     assert s["frames"] == good + injected and s["malformed"] == injected and s["node_frames_malformed"] == injected
     assert s["published"] == good, s
     assert s["te_median_m"] < 0.05 and s["te_max_m"] < 0.3 and s["gross_errors"] == 0
-    assert s["unhandled"] == 0 and s["node_frames_dropped"] == 0
+    assert s["unanswered"] == 0 and s["node_frames_dropped"] == 0
     for key in ("csv", "tum_estimate", "tum_ground_truth", "plot", "summary"):
         assert res.files[key].is_file() and res.files[key].stat().st_size > 0, key
     lines = res.files["tum_estimate"].read_text().splitlines()

@@ -8,8 +8,8 @@ import numpy as np
 
 from ..config import RegistrationConfig, reject_unknown_keys
 
-TrackingRefiner = Literal["icp", "logo"]
-GlobalMethod = Literal["planar", "features"]
+TrackingRefiner = Literal["ff_logo", "icp", "logo"]
+GlobalMethod = Literal["ff_logo", "planar"]
 FallbackMethod = Literal["planar", "ff_logo", "none"]
 
 
@@ -51,7 +51,23 @@ class LocalizerConfig:
     # Local map: points within crop_radius of the predicted footprint's centre (at most frame_max_range + margin).
     crop_radius: float = 10.0
     crop_margin: float = 1.0
-    tracking_refiner: TrackingRefiner = "icp"
+    # 'ff_logo' (default, the paper's method per frame): FF of the frame against the cached descriptors of the map
+    # crop gives coarse poses; LOGO starts from the best-fitting of them and the motion prediction; then the gate.
+    # 'logo': LOGO from the prediction only; 'icp': one weighted point-to-plane ICP from the prediction.
+    tracking_refiner: TrackingRefiner = "ff_logo"
+    # FF per frame (ff_engine.py): at most ff_max_points frame points on the FF grid, each matched among the
+    # ff_search_max_nn map descriptors nearest its predicted place within ff_search_radius (the reach of FF beyond
+    # the prediction: 0.6 m and 20 deg off at 3 m range is ~1.3 m), the best ff_correspondences matches,
+    # ff_tracking_seeds consistency groups, and ff_hypotheses distinct coarse poses scored next to the prediction.
+    ff_max_points: int = 800
+    ff_search_radius: float = 1.5
+    ff_search_max_nn: int = 256
+    ff_correspondences: int = 500
+    ff_tracking_seeds: int = 64
+    ff_hypotheses: int = 8
+    # LOGO per frame: each key-region patch's ICP runs on at most this many of its points (0: all). A patch pose
+    # needs a few hundred points; the fused pose is then polished on the whole frame (registration.logo_polish).
+    logo_patch_points: int = 300
     # Point-to-plane ICP: correspondences within icp_max_distance; a constant-velocity prediction is a few cm off,
     # so 0.3 m captures it with margin and 10 iterations converge (relative-change stop ends most earlier).
     icp_max_distance: float = 0.3
@@ -72,10 +88,15 @@ class LocalizerConfig:
     # Rotation: robots spin up fast (the demo bag's yaw rate jumps 10 deg/frame in one frame), so 15 deg.
     max_jump_translation: float = 0.25
     max_jump_rotation_deg: float = 15.0
+    # The jump limits grow with the time since the last accepted pose: a robot at max_speed / max_yaw_rate_deg covers
+    # more than 0.25 m / 15 deg after a dropped frame or a global search. At 10 Hz (0.2 m, 12 deg) they do not bind.
+    max_speed: float = 2.0
+    max_yaw_rate_deg: float = 120.0
     # Fallback when the refinement from the prediction is rejected: 'planar' = the correlative search within
-    # fallback_radius of the prediction (all yaws), polished by ICP; 'ff_logo' = FF-LOGO on the crop (slow with
-    # the current pipeline, see global_top_k); 'none'. The fallback may correct more than the tracking gate allows.
-    fallback: FallbackMethod = "planar"
+    # fallback_radius of the prediction (all yaws), polished by ICP; 'ff_logo' = the full FF-LOGO pipeline on the
+    # crop (seconds per frame); 'none' (default: FF-LOGO tracking already searches the crop; after
+    # max_consecutive_rejections the global search runs). The fallback may correct more than the tracking gate allows.
+    fallback: FallbackMethod = "none"
     # A tracking result that passes the gate but scores below this share of the median fitness of the last 10
     # accepted frames also runs the fallback; the better-scoring of the two is kept (ICP slides in fast turns).
     fitness_consistency: float = 0.95
@@ -95,8 +116,10 @@ class LocalizerConfig:
     max_prediction_dt: float = 1.0  # longer gaps: predict "no motion" rather than extrapolate a stale velocity
 
     # --- global localization --------------------------------------------------------------------------------------
-    # Hypotheses: 'planar' = gravity-aligned correlative search (wheeled-robot prior: roll = pitch = 0, base_link
-    # planar_base_height above the floor; ICP then frees all 6 DoF); 'features' = FPFH + RANSAC per grid crop.
+    # Hypotheses: 'planar' (default) = gravity-aligned correlative search (wheeled-robot prior: roll = pitch = 0,
+    # base_link planar_base_height above the floor); 'ff_logo' = FF of the frame against the cached descriptors of
+    # each grid crop (no prior). Either way ICP polishes each hypothesis in all 6 DoF. 'planar' stays the default:
+    # measured on the demo drive, 'ff_logo' accepted poses 3.7 m off and took 3 s per search (BENCHMARKS.md).
     global_method: GlobalMethod = "planar"
     planar_base_height: float = 0.0
     # Stricter than tracking: a global pose has no prediction to agree with, so it must explain more of the frame.
@@ -110,13 +133,14 @@ class LocalizerConfig:
     # (a single wall or slab fits anywhere along itself). Correct poses on the demo: 1-3 mm.
     global_max_translation_std: float = 0.05
     global_distinct_distance: float = 0.5
-    # 'features' grid: crops of this radius around XY positions every global_grid_stride metres.
+    # 'ff_logo' grid: crops of this radius around XY positions every global_grid_stride metres, global_ff_hypotheses
+    # coarse poses from each.
     global_crop_radius: float = 10.0
     global_grid_stride: float = 6.0
     global_min_crop_points: int = 500
     global_max_candidates: int = 64
-    global_coarse_voxel: float = 0.25
-    global_ransac_iterations: int = 20_000
+    global_ff_hypotheses: int = 3
+    global_polish_top: int = 8
     # Search radius around an initial pose (RViz "2D Pose Estimate" clicks are rarely better than 1-2 m).
     global_initial_pose_radius: float = 3.0
     # FF-LOGO on the crops under the best hypotheses (0 disables). Off by default: on a 10 m crop the pipeline

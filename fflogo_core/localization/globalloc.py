@@ -1,10 +1,11 @@
 """Global localization: hypotheses over the whole map (or near an initial pose), FF-LOGO on crops, ICP verification.
 
 Hypothesis sources (`global_method`):
-- 'planar' (wheeled-robot prior, default): gravity-aligned correlative search over drivable cells x yaw steps on a
-  likelihood field of the map (planar.py); fast on a site-sized map and independent of feature quality.
-- 'features' (no prior): the map is cut into crops of radius `global_crop_radius` around a grid of XY positions;
-  FPFH + RANSAC per crop, against map descriptors computed once, gives one hypothesis per crop.
+- 'ff_logo' (default, no prior): the map is cut into crops of radius `global_crop_radius` around a grid of XY
+  positions; FF of the frame against each crop's cached descriptors (ff_engine.py) gives `global_ff_hypotheses`
+  coarse poses per crop.
+- 'planar' (wheeled-robot prior): gravity-aligned correlative search over drivable cells x yaw steps on a
+  likelihood field of the map (planar.py); independent of feature quality.
 With an initial pose, the initial pose itself is a hypothesis and the search is limited to
 `global_initial_pose_radius` around it. FF-LOGO (`register_fn`) runs on the crop under the best hypotheses'
 footprint (or around the initial pose) for up to `global_top_k` crops. Every hypothesis is polished by
@@ -21,8 +22,10 @@ import numpy as np
 
 from ..geometry import to_o3d
 from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
-from .backend import DescribedCloud, RegisterFn, describe, ransac_on_features
+from .backend import RegisterFn
 from .config import LocalizerConfig
+from .descriptors import Described
+from .ff_engine import FFEngine
 from .gating import GateThresholds, gate, pose_jump
 from .map import LocalizationMap
 from .planar import PlanarSearch, PlanarSearchConfig
@@ -33,10 +36,13 @@ log = logging.getLogger(__name__)
 class GlobalLocalizer:
     """Finds T_map_base for a frame with no usable prediction."""
 
-    def __init__(self, lmap: LocalizationMap, config: LocalizerConfig, register_fn: RegisterFn) -> None:
-        """Keep the map and backend; search structures are built on first use (or by prepare())."""
-        self.map, self.cfg, self.register_fn = lmap, config, register_fn
-        self._coarse: DescribedCloud | None = None
+    def __init__(self, lmap: LocalizationMap, config: LocalizerConfig, register_fn: RegisterFn,
+                 engine: FFEngine | None = None) -> None:
+        """Keep the map, the FF engine ('ff_logo') and backend; search structures are built on first use (or by
+        prepare())."""
+        if config.global_method == "ff_logo" and engine is None:
+            raise ValueError("global_method 'ff_logo' needs the FF engine (map descriptors)")
+        self.map, self.cfg, self.register_fn, self.engine = lmap, config, register_fn, engine
         self._centers: np.ndarray | None = None
         self._planar: PlanarSearch | None = None
 
@@ -45,7 +51,6 @@ class GlobalLocalizer:
         if self.cfg.global_method == "planar":
             self.planar()
         else:
-            self.coarse_map()
             self.centers()
 
     @property
@@ -63,14 +68,6 @@ class GlobalLocalizer:
             self._planar = PlanarSearch(self.map.points, pcfg, pad=c.frame_max_range + 1.0)
         return self._planar
 
-    def coarse_map(self) -> DescribedCloud:
-        """Map FPFH at the coarse voxel (computed once)."""
-        if self._coarse is None:
-            t = time.perf_counter()
-            self._coarse = describe(self.map.points, self.cfg.global_coarse_voxel)
-            log.info("global: coarse map descriptors for %d points in %.2f s", len(self._coarse.points), time.perf_counter() - t)
-        return self._coarse
-
     def centers(self) -> np.ndarray:
         """Candidate crop centres over the map (computed once)."""
         if self._centers is None:
@@ -87,16 +84,18 @@ class GlobalLocalizer:
             T = icp_point_to_plane(self.map, frame, T, dist, 2 * c.icp_max_iterations, kernel, c.icp_min_step)
         return score(self.map, frame, T, c.eval_distance)
 
-    def localize(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None) -> tuple[Alignment | None, str]:
-        """Best accepted alignment (or None) and a one-line account of the search."""
+    def localize(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
+                 ff_frame: Described | None = None) -> tuple[Alignment | None, str]:
+        """Best accepted alignment (or None) and a one-line account of the search (ff_frame: the frame's FF
+        descriptors, for 'ff_logo')."""
         c = self.cfg
         seeds: list[np.ndarray] = [] if initial_pose is None else [initial_pose]
         if c.global_method == "planar":
             coarse = self._coarse_frame(fine_points)
             center = None if initial_pose is None else initial_pose[:3, 3]
             seeds += [T for _, T in self.planar().search(coarse.points, coarse.weights, center, c.global_initial_pose_radius)]
-        elif initial_pose is None:
-            seeds += self._feature_seeds(fine_points)
+        elif ff_frame is not None:
+            seeds += self._ff_seeds(ff_frame, frame, initial_pose)
         hyps = [self.polish(frame, T) for T in seeds]
         hyps += self._ff_logo(fine_points, frame, hyps, initial_pose)
         best, why = self._best(hyps)
@@ -114,17 +113,20 @@ class GlobalLocalizer:
         pts = np.asarray(to_o3d(fine_points).voxel_down_sample(self.planar().cfg.field_resolution).points)
         return frame_points(pts, np.linalg.norm(pts - c.T_base_sensor[:3, 3], axis=1), c.stereo_sigma0, c.stereo_sigma_range2)
 
-    def _feature_seeds(self, fine_points: np.ndarray) -> list[np.ndarray]:
-        """One FPFH + RANSAC hypothesis per grid crop (map descriptors precomputed)."""
+    def _ff_seeds(self, ff_frame: Described, frame: FramePoints, initial_pose: np.ndarray | None) -> list[np.ndarray]:
+        """FF coarse poses per grid crop (or of the crop around the initial pose), best-fitting first."""
         c = self.cfg
-        coarse = self.coarse_map()
-        described = describe(fine_points, c.global_coarse_voxel)
-        seeds = []
-        for i, center in enumerate(self.centers()):
-            idx = np.flatnonzero(np.linalg.norm(coarse.points[:, :2] - center[:2], axis=1) < c.global_crop_radius)
-            if len(idx) >= 10:
-                seeds.append(ransac_on_features(described, coarse.subset(idx), 1.5 * c.global_coarse_voxel, c.global_ransac_iterations, seed=i))
-        return seeds
+        if initial_pose is None:
+            crops = [(center, c.global_crop_radius) for center in self.centers()]
+        else:
+            reach = float(np.linalg.norm(frame.points, axis=1).max(initial=0.0))
+            crops = [(initial_pose[:3, 3], c.global_initial_pose_radius + reach)]
+        seeds = [T for center, radius in crops for T in self.engine.hypotheses(ff_frame, center, radius, c.global_ff_hypotheses)]
+        # one KD-tree pass ranks them (coarse poses are a voxel or two off: scored at the ICP distance); only the
+        # best global_polish_top get the ICP polish, which costs ~100x more
+        quick = [score(self.map, frame, T, c.icp_max_distance).fitness for T in seeds]
+        order = np.argsort(-np.asarray(quick), kind="stable")[: c.global_polish_top]
+        return [seeds[i] for i in order]
 
     def _ff_logo(self, fine_points: np.ndarray, frame: FramePoints, hyps: list[Alignment], initial_pose: np.ndarray | None) -> list[Alignment]:
         """FF-LOGO on up to global_top_k crops: under the best hypotheses' footprints, else around the initial pose."""

@@ -1,8 +1,10 @@
 """The Localizer state machine: global localization, constant-velocity tracking, fallback, gating, relocalization.
 
 States: no pose / lost -> global localization (whole map, or near an initial pose); tracking -> predict with the
-constant-velocity model, crop the map around the predicted footprint, refine from the prediction (point-to-plane
-ICP, or LOGO), gate; a rejected refinement falls back to FF-LOGO on the crop, gated with a looser jump limit; after
+constant-velocity model and refine (default FF-LOGO: FF of the frame against the cached descriptors of the map crop
+under the predicted footprint, LOGO from the best-fitting of the FF coarse poses and the prediction; or LOGO / ICP
+from the prediction alone), gate; a rejected refinement may fall back (planar search or the full pipeline on the
+crop), gated with a looser jump limit; after
 `max_consecutive_rejections` rejections in a row the localizer declares itself lost and runs global localization on
 that same frame. A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
@@ -11,17 +13,20 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections import deque
 import time
+from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from ..geometry import finite_points, to_o3d, transform_points
+from ..geometry import to_o3d, transform_points
 from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
 from .backend import RegisterFn, default_register_fn
 from .config import LocalizerConfig
+from .descriptors import Described, load_or_build
+from .ff_engine import FFEngine
 from .gating import GateThresholds, gate
 from .logo_tracking import logo_track
 from .globalloc import GlobalLocalizer
@@ -60,14 +65,23 @@ class Estimate:
 class Localizer:
     """Stereo-frame-to-LiDAR-map localizer; see the module docstring for the state machine."""
 
-    def __init__(self, map_points: np.ndarray, config: LocalizerConfig | None = None, register_fn: RegisterFn | None = None) -> None:
-        """Voxelise the map, compute its normals and KD-tree once; register_fn defaults to FF-LOGO."""
+    def __init__(self, map_points: np.ndarray, config: LocalizerConfig | None = None, register_fn: RegisterFn | None = None,
+                 descriptor_cache: Path | None = None) -> None:
+        """Voxelise the map, compute its normals, KD-tree and (for FF-LOGO) FF descriptors once; the descriptors are
+        read from / written to descriptor_cache when given. register_fn (the full pipeline) defaults to FF-LOGO."""
         self.cfg = config or LocalizerConfig()
         c = self.cfg
         self.map = LocalizationMap(map_points, c.map_voxel, c.map_normal_radius, c.map_normal_max_nn, c.map_tile,
                                    fine_voxel=c.registration.voxel_size)
         self.register_fn = register_fn or default_register_fn(c.registration)
-        self.global_localizer = GlobalLocalizer(self.map, c, self.register_fn)
+        self.engine: FFEngine | None = None
+        self.descriptor_cache_status, self.descriptor_seconds = "off", 0.0
+        if c.tracking_refiner == "ff_logo" or c.global_method == "ff_logo":
+            descriptors, self.descriptor_cache_status, self.descriptor_seconds = load_or_build(
+                map_points, c.registration, descriptor_cache, c.map_tile)
+            self.engine = FFEngine(descriptors, c.registration, c.ff_max_points, c.ff_search_radius, c.ff_search_max_nn,
+                                   c.ff_correspondences, c.ff_tracking_seeds, c.registration.seed)
+        self.global_localizer = GlobalLocalizer(self.map, c, self.register_fn, self.engine)
         self.global_localizer.prepare()
         self.motion = ConstantVelocityModel(c.max_prediction_dt)
         self._lock = threading.Lock()
@@ -75,6 +89,7 @@ class Localizer:
         self._localized_once = False
         self._lost = True  # no pose yet: the first frame runs global localization
         self._last_pose: np.ndarray | None = None
+        self._last_stamp: float | None = None
         self._rejections = 0
         self._recent_fitness: deque[float] = deque(maxlen=10)
         self._last_covariance = UNKNOWN_COVARIANCE.copy()
@@ -131,7 +146,7 @@ class Localizer:
                                 f"weak overlap: {n_track} frame points < {c.min_frame_points}", n_track, timings)
         if self._lost or prediction is None:
             return self._global(sensor, frame, stamp, prediction, timings)
-        al, mode, reason = self._track(sensor, frame, prediction, timings)
+        al, mode, reason = self._track(sensor, frame, prediction, stamp, timings)
         if al is not None:
             return self._accept(al, stamp, mode, n_track, timings)
         self._rejections += 1
@@ -144,9 +159,10 @@ class Localizer:
     def _valid(self, points: np.ndarray) -> np.ndarray:
         """Valid sensor-frame points within [frame_min_range, frame_max_range]."""
         c = self.cfg
-        pts = finite_points(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-        r2 = np.einsum("ij,ij->i", pts, pts)
-        return pts[(r2 >= c.frame_min_range**2) & (r2 <= c.frame_max_range**2)]
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        with np.errstate(over="ignore", invalid="ignore"):
+            r2 = np.einsum("ij,ij->i", pts, pts)  # NaN / Inf rows compare False below; (0,0,0) rows are r2 = 0
+        return pts[(r2 >= c.frame_min_range**2) & (r2 <= c.frame_max_range**2) & (r2 > 0.0)]
 
     def _frame(self, sensor: np.ndarray) -> FramePoints:
         """Tracking points in base_link: voxelised, at most max_track_points (fixed-seed subsample), noise weights."""
@@ -164,15 +180,26 @@ class Localizer:
         pts = np.asarray(to_o3d(sensor).voxel_down_sample(self.cfg.registration.voxel_size).points)
         return transform_points(self.cfg.T_base_sensor, pts)
 
-    def _track(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray,
+    def _ff_frame(self, frame: FramePoints) -> Described | None:
+        """FF descriptors of the tracking frame (base_link, already on a grid near the FF grid; None without the FF
+        engine or with too few points)."""
+        return None if self.engine is None else self.engine.describe_frame(frame.points)
+
+    def _jump_limits(self, stamp: float) -> tuple[float, float]:
+        """Tracking jump limits (m, deg), widened to what max_speed / max_yaw_rate_deg allow since the last pose."""
+        c = self.cfg
+        dt = 0.0 if self._last_stamp is None else max(stamp - self._last_stamp, 0.0)
+        return max(c.max_jump_translation, c.max_speed * dt), max(c.max_jump_rotation_deg, c.max_yaw_rate_deg * dt)
+
+    def _track(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, stamp: float,
                timings: dict[str, float]) -> tuple[Alignment | None, Mode, str]:
         """Refine from the prediction; if rejected or unusually poor, the fallback. Returns (alignment, mode, reason)."""
         c = self.cfg
         t = time.perf_counter()
-        T = self._refine(frame, prediction)
+        T = self._refine(sensor, frame, prediction, timings)
         al = score(self.map, frame, T, c.eval_distance)
         timings["refine"] = time.perf_counter() - t
-        verdict = gate(self._thresholds(c.max_jump_translation, c.max_jump_rotation_deg), al.fitness, al.inlier_rmse, T, prediction, al.covariance)
+        verdict = gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction, al.covariance)
         usual = float(np.median(self._recent_fitness)) if self._recent_fitness else 0.0
         if verdict.accepted and al.fitness >= c.fitness_consistency * usual:
             return al, "tracking", ""
@@ -216,20 +243,40 @@ class Localizer:
         polished = [gl.polish(frame, T) for T in hyps]
         return max(polished, key=lambda a: a.fitness, default=None)
 
-    def _refine(self, frame: FramePoints, prediction: np.ndarray) -> np.ndarray:
-        """Refinement from the prediction: the paper's LOGO on the prebuilt map (default) or one weighted ICP (GO)."""
+    def _refine(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, timings: dict[str, float]) -> np.ndarray:
+        """Tracking refinement: FF-LOGO (LOGO from the best-fitting of the FF coarse poses and the prediction), LOGO
+        from the prediction, or one weighted point-to-plane ICP from it."""
         c = self.cfg
         args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
-        if c.tracking_refiner == "logo":
-            return logo_track(self.map, frame, prediction, c.registration, *args)[0]
-        return icp_point_to_plane(self.map, frame, prediction, *args)
+        if c.tracking_refiner == "icp":
+            return icp_point_to_plane(self.map, frame, prediction, *args)
+        start = prediction
+        if c.tracking_refiner == "ff_logo":
+            t = time.perf_counter()
+            start = self._ff_start(frame, prediction)
+            timings["ff"] = time.perf_counter() - t
+        return logo_track(self.map, frame, start, c.registration, *args, c.logo_patch_points)[0]
+
+    def _ff_start(self, frame: FramePoints, prediction: np.ndarray) -> np.ndarray:
+        """The best-fitting (at eval_distance) of the prediction and the FF coarse poses on the predicted crop."""
+        c = self.cfg
+        ff_frame = self._ff_frame(frame)
+        if ff_frame is None:
+            return prediction
+        cands = [prediction] + self.engine.tracking_hypotheses(ff_frame, prediction, c.ff_hypotheses)
+        probe = frame.points[:: max(1, len(frame.points) // 500)]  # ~500 points rank the candidates
+        fits = [self.map.fitness(probe, T, c.eval_distance) for T in cands]
+        best = int(np.argmax(fits))  # first (the prediction) on ties
+        if best:
+            log.debug("FF start: hypothesis %d fits %.3f vs prediction %.3f", best, fits[best], fits[0])
+        return cands[best]
 
     def _global(self, sensor: np.ndarray, frame: FramePoints, stamp: float, prediction: np.ndarray | None,
                 timings: dict[str, float]) -> Estimate:
         """Global localization (near the initial pose when one was set); accept or flag."""
         c = self.cfg
         t = time.perf_counter()
-        al, account = self.global_localizer.localize(self._fine(sensor), frame, self._initial_pose)
+        al, account = self.global_localizer.localize(self._fine(sensor), frame, self._initial_pose, self._ff_frame(frame))
         timings["global"] = time.perf_counter() - t
         n = len(frame.points)
         if al is None:
@@ -255,6 +302,7 @@ class Localizer:
         self._recent_fitness.append(al.fitness)
         self.motion.update(al.pose, stamp)
         self._last_pose = al.pose.copy()
+        self._last_stamp = stamp
         self._last_covariance = al.covariance
         return Estimate(stamp, al.pose.copy(), al.covariance, "tracking", mode, al.fitness, al.inlier_rmse, 0.0, "", n, timings)
 

@@ -42,18 +42,22 @@ def logo_track(
     max_iterations: int,
     kernel_scale: float | None,
     min_step: float,
+    patch_points: int = 0,
 ) -> tuple[np.ndarray, str]:
-    """LOGO from init against the map; returns (T_map_base, method) with method 'logo' or 'logo->go'."""
+    """LOGO from init against the map; returns (T_map_base, method) with method 'logo' or 'logo->go'. patch_points > 0
+    caps each patch's ICP to that many of its points (fixed-seed draw; the weights still count the whole patch)."""
     regions = key_regions(frame.points, reg.num_keypoints, reg.patch_radius_factor)
     keypoints, transforms, weights = [], [], []
-    for k, idx in zip(regions.keypoint_idx, regions.patches):
-        if reg.min_patch_check and len(idx) < reg.min_patch_points:
+    rng = np.random.default_rng(0)
+    for k, full in zip(regions.keypoint_idx, regions.patches):
+        if reg.min_patch_check and len(full) < reg.min_patch_points:
             continue
+        idx = np.sort(rng.choice(full, patch_points, replace=False)) if 0 < patch_points < len(full) else full
         patch = FramePoints(frame.points[idx], frame.weights[idx])
         T = icp_point_to_plane(lmap, patch, init, max_distance, max_iterations, kernel_scale, min_step)
         fitness, ratio = _patch_check(lmap, patch, T, max_distance)
         # fitness weighting counts inliers here: a 30-point rim patch must not outvote the 1500-point centre patch
-        weight = fitness * len(idx) if reg.patch_weighting == "fitness" else 1.0
+        weight = fitness * len(full) if reg.patch_weighting == "fitness" else 1.0
         if reg.degeneracy_check and ratio < reg.degeneracy_eig_ratio:
             weight = 0.0 if reg.degeneracy_action == "drop" else weight * ratio / reg.degeneracy_eig_ratio
         if reg.divergence_check and weight > 0.0:
@@ -65,6 +69,9 @@ def logo_track(
             transforms.append(T)
             weights.append(weight)
     if len(keypoints) >= 3:
-        return fuse_local_transforms(np.array(keypoints), np.array(transforms), np.array(weights)), "logo"
+        T = fuse_local_transforms(np.array(keypoints), np.array(transforms), np.array(weights))
+        if reg.logo_polish:  # as the pipeline's LOGO: the fused pose, polished on the whole frame
+            return icp_point_to_plane(lmap, frame, T, max_distance, max_iterations, kernel_scale, min_step), "logo"
+        return T, "logo"
     log.debug("LOGO tracking: %d usable patches; aligning the whole frame", len(keypoints))
     return icp_point_to_plane(lmap, frame, init, max_distance, max_iterations, kernel_scale, min_step), "logo->go"

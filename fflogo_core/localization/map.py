@@ -8,7 +8,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
-from ..geometry import as_points, finite_points, to_o3d
+from ..geometry import as_points, finite_points, to_o3d, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +89,11 @@ class LocalizationMap:
     def __len__(self) -> int:
         """Number of map points."""
         return len(self.points)
+
+    def fitness(self, points: np.ndarray, pose: np.ndarray, distance: float) -> float:
+        """Share of points (base frame) with a map point within distance once placed by pose."""
+        dist, _ = self.tree.query(transform_points(pose, points), k=1, distance_upper_bound=distance)
+        return float(np.isfinite(dist).mean()) if len(points) else 0.0
 
     def crop_indices(self, center: np.ndarray, radius: float) -> np.ndarray:
         """Indices of map points within radius (3D) of center."""
