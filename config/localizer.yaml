@@ -57,11 +57,11 @@ fflogo_localizer:
       crop_radius: 10.0  # local map crop radius (m) around the predicted pose while tracking
       crop_margin: 1.0  # extra crop margin (m)
       tracking_refiner: "ff_logo"  # tracking: 'ff_logo' (FF on the map crop + LOGO, default), 'logo' or 'icp' (from the prediction)
-      ff_max_points: 800  # FF per frame: most frame points matched
+      ff_max_points: 600  # FF per frame: most frame points matched
       ff_search_radius: 1.5  # FF per frame: each frame point is matched within this radius (m) of its predicted place
-      ff_search_max_nn: 256  # FF per frame: most map descriptors compared per frame point
-      ff_correspondences: 500  # FF per frame: mutual matches kept
-      ff_tracking_seeds: 64  # LocalizerConfig.ff_tracking_seeds (see its comment in fflogo_core)
+      ff_search_max_nn: 64  # FF per frame: most map descriptors compared per frame point
+      ff_correspondences: 300  # FF per frame: mutual matches kept
+      ff_tracking_seeds: 32  # LocalizerConfig.ff_tracking_seeds (see its comment in fflogo_core)
       ff_hypotheses: 8  # FF per frame: coarse poses scored next to the prediction
       logo_patch_points: 300  # LOGO per frame: most points per key-region patch ICP (0 = all)
       icp_max_distance: 0.3  # tracking ICP correspondence distance (m)

@@ -1,6 +1,7 @@
 """Localizer benchmark on a simulated drive bag: accuracy, latency, and small_gicp GICP tracking on the same frames.
 
-    python -m fflogo_core.localization.bench bags/demo/demo [--gicp] [--frames N] [--json out.json]
+    python -m fflogo_core.localization.bench bags/demo/demo [more bags] [--variant NAME:key=value,...] [--gicp]
+        [--frames N] [--json out.json]
 
 The bag folder's parent holds `map.pcd` and `<bag>.json` (extrinsic, kidnap frame), as `fflogo simulate bag` writes.
 """
@@ -126,6 +127,7 @@ def evaluate(drive: Drive, estimates: list[Estimate]) -> dict:
     out = {
         "frames": len(rows), "first_localized_frame": first,
         "pose_share_after_first": float(np.mean([r[1].pose is not None for r in after])) if after else 0.0,
+        "accepted_share_after_first": len(acc) / len(after) if after else 0.0,
         "accepted": len(acc), "flagged": len(after) - len(acc),
         "te_m": _stats([r[3] for r in acc]), "re_deg": _stats([r[2] for r in acc]),
         "unflagged_over_0.3m": int(sum(r[3] > 0.3 for r in acc)),
@@ -159,59 +161,93 @@ def evaluate_gicp(drive: Drive, results: list[tuple[int, np.ndarray, float]]) ->
             "tracking_latency_s": {"p50": float(np.percentile(lat, 50)), "p95": float(np.percentile(lat, 95))}}
 
 
-def format_table(name: str, loc: dict, gicp: dict | None) -> str:
-    """Markdown table: frames, localized share, error median/p95/max, latency p50/p95 for each tracker."""
-    head = "| tracker | frames | accepted | TE med / p95 / max (cm) | RE med / p95 (deg) | latency p50 / p95 (ms) |\n|---|---|---|---|---|---|"
+def _row(label: str, d: dict, accepted: str) -> str:
+    """One markdown row: frames, accepted, TE / RE, latency."""
+    t, r, lat = d["te_m"], d["re_deg"], d["tracking_latency_s"]
+    return (f"| {label} | {d['frames']} | {accepted} | {100 * t['median']:.2f} / {100 * t['p95']:.2f} / {100 * t['max']:.2f} "
+            f"| {r['median']:.3f} / {r['p95']:.3f} | {1e3 * lat['p50']:.1f} / {1e3 * lat['p95']:.1f} |")
 
-    def row(label: str, d: dict, accepted: str) -> str:
-        t, r, lat = d["te_m"], d["re_deg"], d["tracking_latency_s"]
-        return (f"| {label} | {d['frames']} | {accepted} | {100 * t['median']:.2f} / {100 * t['p95']:.2f} / {100 * t['max']:.2f} "
-                f"| {r['median']:.3f} / {r['p95']:.3f} | {1e3 * lat['p50']:.1f} / {1e3 * lat['p95']:.1f} |")
 
-    lines = [f"### {name}", head, row("fflogo Localizer", loc, f"{loc['accepted']} ({loc['flagged']} flagged)")]
-    if gicp is not None:
-        lines.append(row("small_gicp GICP", gicp, "-"))
-    g, f, fb = loc["global_latency_s"], loc["frame_latency_s"], loc["fallback_latency_s"]
-    lines.append(f"\nfirst localized frame: {loc['first_localized_frame']}; pose share after it: {100 * loc['pose_share_after_first']:.1f} %; "
-                 f"unflagged > 0.3 m: {loc['unflagged_over_0.3m']}; accepted modes: {loc['modes']}\n"
-                 f"latency: every frame after the first p50 {1e3 * f['p50']:.1f} / p95 {1e3 * f['p95']:.1f} ms; "
-                 f"fallback frames median {1e3 * fb['median']:.0f} ms; global localization median {g['median']:.2f} s, max {g['max']:.2f} s")
+HEAD = ("| tracker | frames | accepted | TE med / p95 / max (cm) | RE med / p95 (deg) | tracking latency p50 / p95 (ms) |\n"
+        "|---|---|---|---|---|---|")
+
+
+def _notes(label: str, loc: dict) -> str:
+    """First frame, pose share, gross errors, modes, latency and kidnap recovery of one localizer run."""
+    g, f = loc["global_latency_s"], loc["frame_latency_s"]
+    text = (f"- {label}: first localized frame {loc['first_localized_frame']}; accepted after it "
+            f"{100 * loc['accepted_share_after_first']:.1f} %; accepted > 0.3 m off: {loc['unflagged_over_0.3m']}; "
+            f"modes {loc['modes']}; every frame p50 {1e3 * f['p50']:.1f} / p95 {1e3 * f['p95']:.1f} ms; "
+            f"global median {g['median']:.2f} s")
     if "kidnap" in loc:
-        lines.append(f"kidnap at frame {loc['kidnap']['frame']}: relocalized after {loc['kidnap']['frames_to_relocalize']} frames; "
-                     f"statuses {loc['kidnap']['statuses']}")
+        text += f"; kidnap at frame {loc['kidnap']['frame']}: relocalized after {loc['kidnap']['frames_to_relocalize']} frames"
+    return text
+
+
+def format_table(name: str, runs: dict[str, dict], gicp: dict | None = None, setup: dict[str, str] | None = None) -> str:
+    """Markdown table (one row per localizer variant, plus small_gicp) and one line of notes per variant."""
+    lines = [f"### {name}", HEAD]
+    lines += [_row(label, loc, f"{loc['accepted']} ({loc['flagged']} flagged)") for label, loc in runs.items()]
+    if gicp is not None:
+        lines.append(_row("small_gicp GICP", gicp, "-"))
+    lines.append("")
+    lines += [_notes(label, loc) for label, loc in runs.items()]
+    if setup:
+        lines.append("- map set-up: " + "; ".join(f"{k} {v}" for k, v in setup.items()))
     return "\n".join(lines)
 
 
+# Variants compared by default: the shipped engine and the options it replaced as the default.
+DEFAULT_VARIANTS = ("ff_logo:", "icp+planar:tracking_refiner=icp,fallback=planar", "logo:tracking_refiner=logo")
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """'NAME:key=value,key=value' -> (NAME, {key: YAML value})."""
+    name, _, rest = text.partition(":")
+    out = {}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        if not hasattr(LocalizerConfig, key) and key not in LocalizerConfig.__dataclass_fields__:
+            raise SystemExit(f"unknown LocalizerConfig field {key!r}")
+        out[key] = yaml.safe_load(value)
+    return name, out
+
+
 def main(argv: list[str] | None = None) -> int:
-    """CLI: benchmark the localizer (and optionally small_gicp) on one bag."""
+    """CLI: benchmark localizer variants (and optionally small_gicp) on one or more bags, the same frames for all."""
     ap = argparse.ArgumentParser(prog="python -m fflogo_core.localization.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("bag", help="rosbag2 folder written by `fflogo simulate bag`")
+    ap.add_argument("bags", nargs="+", help="rosbag2 folders written by `fflogo simulate bag`")
     ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
     ap.add_argument("--gicp", action="store_true", help="also run small_gicp GICP tracking on the same frames")
     ap.add_argument("--json", default=None, help="write the figures as JSON here")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a LocalizerConfig field (YAML value), e.g. --set tracking_refiner=logo")
+    ap.add_argument("--variant", action="append", default=None, metavar="NAME:KEY=VALUE,...",
+                    help="a LocalizerConfig variant (YAML values), repeatable; default: " + " ".join(DEFAULT_VARIANTS))
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    drive = read_drive(args.bag, args.frames)
-    cfg = LocalizerConfig(T_base_sensor=drive.T_base_sensor)
-    for item in args.set:
-        key, _, value = item.partition("=")
-        if not hasattr(cfg, key):
-            raise SystemExit(f"unknown LocalizerConfig field {key!r}")
-        setattr(cfg, key, yaml.safe_load(value))
-    estimates = run_localizer(drive, cfg)
-    loc = evaluate(drive, estimates)
-    gicp = None
-    first = loc["first_localized_frame"]
-    if args.gicp and first is not None:
-        stop = drive.kidnap_frame or len(drive.frames)
-        sub = Drive(drive.frames[:stop], drive.truth, drive.T_base_sensor, drive.map_points)
-        gicp = evaluate_gicp(drive, run_gicp(sub, estimates[first].pose, cfg, start=first + 1))
-    print(format_table(Path(args.bag).name, loc, gicp))
+    variants = [parse_variant(v) for v in (args.variant or DEFAULT_VARIANTS)]
+    report = {}
+    for bag in args.bags:
+        drive = read_drive(bag, args.frames)
+        runs, setup = {}, {}
+        for name, over in variants:
+            cfg = LocalizerConfig(T_base_sensor=drive.T_base_sensor, **over)
+            t = time.perf_counter()
+            loc = Localizer(drive.map_points, cfg)
+            setup[name] = f"{time.perf_counter() - t:.1f} s (FF descriptors {loc.descriptor_seconds:.1f} s)"
+            runs[name] = evaluate(drive, [loc.process(pts, stamp) for stamp, pts in drive.frames])
+        gicp = None
+        first = next(iter(runs.values()))["first_localized_frame"]
+        if args.gicp and first is not None:
+            stop = drive.kidnap_frame or len(drive.frames)
+            sub = Drive(drive.frames[:stop], drive.truth, drive.T_base_sensor, drive.map_points)
+            T0 = drive.truth.get(round(drive.frames[first][0], 6))
+            gicp = evaluate_gicp(drive, run_gicp(sub, T0, LocalizerConfig(T_base_sensor=drive.T_base_sensor), start=first + 1))
+        label = f"{Path(bag).parent.name}/{Path(bag).name}"
+        print(format_table(label, runs, gicp, setup) + "\n", flush=True)
+        report[label] = {"runs": runs, "gicp": gicp}
     if args.json:
-        Path(args.json).write_text(json.dumps({"localizer": loc, "gicp": gicp}, indent=1) + "\n")
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
     return 0
 
 

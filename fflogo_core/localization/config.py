@@ -59,11 +59,11 @@ class LocalizerConfig:
     # ff_search_max_nn map descriptors nearest its predicted place within ff_search_radius (the reach of FF beyond
     # the prediction: 0.6 m and 20 deg off at 3 m range is ~1.3 m), the best ff_correspondences matches,
     # ff_tracking_seeds consistency groups, and ff_hypotheses distinct coarse poses scored next to the prediction.
-    ff_max_points: int = 800
+    ff_max_points: int = 600
     ff_search_radius: float = 1.5
-    ff_search_max_nn: int = 256
-    ff_correspondences: int = 500
-    ff_tracking_seeds: int = 64
+    ff_search_max_nn: int = 64
+    ff_correspondences: int = 300
+    ff_tracking_seeds: int = 32
     ff_hypotheses: int = 8
     # LOGO per frame: each key-region patch's ICP runs on at most this many of its points (0: all). A patch pose
     # needs a few hundred points; the fused pose is then polished on the whole frame (registration.logo_polish).

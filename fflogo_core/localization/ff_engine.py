@@ -6,8 +6,8 @@ the map's precomputed descriptors, and the correspondences give distinct coarse 
 are the Localizer's.
 - Global localization: mutual top-k (Gaussian correlation, matching.py) against each candidate crop.
 - Tracking: the crop is per point: each frame point, placed by the prediction, is matched to the most correlated
-  map descriptor within `search_radius` of it (the `max_nn` nearest), one frame point per map point (the most
-  correlated). FPFH alone is too generic indoors to match a frame against a whole 10 m crop (walls and floors
+  map descriptor within `search_radius` of it (the `max_nn` nearest, among one described map point per cell of
+  twice the FF grid), one frame point per map point (the most correlated). FPFH alone is too generic indoors to match a frame against a whole 10 m crop (walls and floors
   look alike everywhere); the predicted neighbourhood keeps the matches that feature correlation can tell apart,
   while reaching prediction errors of up to about search_radius (a dropped frame, a jolt, a slip).
 """
@@ -42,8 +42,12 @@ class FFEngine:
         self.ff_tracking = replace(self.ff, lgr_num_seeds=tracking_seeds, coarse_ransac_candidate=False)
         self.max_points, self.search_radius, self.max_nn = max_points, search_radius, max_nn
         self.seed = seed
-        self._unit = normalize_features(descriptors.described.descriptors).astype(np.float32)
-        self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(descriptors.described.points)))
+        # tracking searches one described map point per cell of twice the FF grid: max_nn then reaches ~2x farther
+        pts = descriptors.described.points
+        cells = np.floor(pts / (2.0 * self.ff.voxel_size)).astype(np.int64)
+        self._search = np.sort(np.unique(cells, axis=0, return_index=True)[1])
+        self._unit = normalize_features(descriptors.described.descriptors[self._search]).astype(np.float32)
+        self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(pts[self._search])))
         self._nns.hybrid_index(search_radius)
 
     def describe_frame(self, points_base: np.ndarray) -> Described | None:
@@ -95,7 +99,7 @@ class FFEngine:
         keep = keep[np.argsort(-score[keep], kind="stable")][: self.ff_tracking.num_correspondences]
         if len(keep) < 3:
             return []
-        src, dst = frame.points[rows[keep]], self.map.described.points[target[keep]]
+        src, dst = frame.points[rows[keep]], self.map.described.points[self._search[target[keep]]]
         cfg = self.ff_tracking
         return coarse_candidates(src, dst, cfg.coarse_inlier_factor * cfg.voxel_size, cfg, limit)
 
