@@ -63,6 +63,7 @@ fflogo_localizer:
       ff_correspondences: 300  # FF per frame: mutual matches kept
       ff_tracking_seeds: 32  # LocalizerConfig.ff_tracking_seeds (see its comment in fflogo_core)
       ff_hypotheses: 8  # FF per frame: coarse poses scored next to the prediction
+      ff_min_gain: 0.05  # FF per frame: a coarse pose replaces the prediction only when it fits this much better
       logo_patch_points: 300  # LOGO per frame: most points per key-region patch ICP (0 = all)
       icp_max_distance: 0.3  # tracking ICP correspondence distance (m)
       icp_max_iterations: 10  # tracking ICP iterations
@@ -82,6 +83,8 @@ fflogo_localizer:
       fallback_max_hypotheses: 3  # LocalizerConfig.fallback_max_hypotheses (see its comment in fflogo_core)
       fallback_max_jump_translation: 1.0  # gate for the FF-LOGO fallback on the crop: max jump (m)
       fallback_max_jump_rotation_deg: 60.0  # gate for the FF-LOGO fallback on the crop: max jump (deg)
+      reacquire_gap: 0.5  # a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction
+      reacquire_max_radius: 10.0  # largest radius (m) of that search
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized
       max_translation_std: 0.0  # gate on the largest translational std (m) of the covariance (0.0 = None)
       max_prediction_dt: 1.0  # gaps longer than this (s) predict no motion instead of extrapolating

@@ -90,15 +90,18 @@ def cloud_to_xyz(msg: Any, drop_invalid: bool = True) -> np.ndarray:
     """(N,3) float64 points of a PointCloud2; drop NaN/Inf/all-zero points; raise MalformedCloud when unreadable."""
     dtype = _xyz_dtype(msg)
     records = _packed_records(msg).view(dtype)
-    pts = np.empty((records.shape[0], 3), dtype=np.float64)
-    for i, name in enumerate("xyz"):
-        pts[:, i] = records[name]
-    if not drop_invalid:
-        return pts
-    keep = np.isfinite(pts).all(axis=1) & np.any(pts != 0.0, axis=1)
-    if not keep.any():
-        raise MalformedCloud(NO_VALID_POINTS, f"all {len(pts)} points are NaN/Inf/zero")
-    return pts[keep]
+    cols = [records[name] for name in "xyz"]  # strided views in the wire type: no copy yet
+    if drop_invalid:  # validity in the wire type, so that only the kept points are converted (35 % NaN at VGA)
+        with np.errstate(invalid="ignore"):
+            keep = np.isfinite(cols[0]) & np.isfinite(cols[1]) & np.isfinite(cols[2])
+            keep &= (cols[0] != 0) | (cols[1] != 0) | (cols[2] != 0)
+        if not keep.any():
+            raise MalformedCloud(NO_VALID_POINTS, f"all {len(records)} points are NaN/Inf/zero")
+        cols = [c[keep] for c in cols]
+    pts = np.empty((len(cols[0]), 3), dtype=np.float64)
+    for i, c in enumerate(cols):
+        pts[:, i] = c
+    return pts
 
 
 def to_time(stamp: Time | float | int | None) -> Time:

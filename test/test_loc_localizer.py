@@ -153,3 +153,21 @@ def test_ff_logo_tracking_recovers_a_prediction_far_off(localizer_factory, scene
         assert e.accepted and e.mode == "tracking" and te < 0.05
     else:
         assert not (e.accepted and te < 0.05)
+
+
+@pytest.mark.parametrize("reacquire", [True, False])
+def test_long_gap_is_reacquired_on_the_newest_frame(localizer_factory, scene: SyntheticScene, reacquire: bool) -> None:
+    """2 s without a frame (a long global search, an occlusion), the robot 1.5 m and 40 deg on: tracking cannot bridge
+    it; the search around the prediction within max_speed x gap places the newest frame at once."""
+    loc = localizer_factory(reacquire_gap=0.5 if reacquire else 1e9)
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 6, 0.0)
+    res = _run(loc, scene, poses)
+    assert all(e.accepted for e, _, _ in res[1:])
+    stamp = poses[-1][0] + 2.0
+    truth = poses[-1][1] @ xyz_rpy_to_matrix((1.5, 0.3, 0.0), (0.0, 0.0, np.radians(40.0)))
+    e = loc.process(scene.frame(truth, np.random.default_rng(12)), stamp)
+    te = registration_errors(e.pose, truth)[1]
+    if reacquire:
+        assert e.accepted and e.mode == "global" and te < 0.05, e.reason
+    else:
+        assert not e.accepted and "reacquire" not in e.reason

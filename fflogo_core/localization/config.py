@@ -65,6 +65,9 @@ class LocalizerConfig:
     ff_correspondences: int = 300
     ff_tracking_seeds: int = 32
     ff_hypotheses: int = 8
+    # An FF pose replaces the prediction as LOGO's start only when its fitness is this much higher: where fitness is
+    # flat (a corridor, one wall) a noise-level gain let a pose 0.24 m off win on the kidnap drive, and LOGO held it.
+    ff_min_gain: float = 0.05
     # LOGO per frame: each key-region patch's ICP runs on at most this many of its points (0: all). A patch pose
     # needs a few hundred points; the fused pose is then polished on the whole frame (registration.logo_polish).
     logo_patch_points: int = 300
@@ -107,6 +110,11 @@ class LocalizerConfig:
     fallback_max_hypotheses: int = 3
     fallback_max_jump_translation: float = 1.0
     fallback_max_jump_rotation_deg: float = 60.0
+    # A frame that tracking cannot place reacquire_gap s or more after the last accepted pose (frames dropped during
+    # a global search, an occlusion) runs the global search around the prediction, within max_speed x gap +
+    # crop_margin (at most reacquire_max_radius): the track resumes on the newest frame, not on a stale one.
+    reacquire_gap: float = 0.5
+    reacquire_max_radius: float = 10.0
     # N rejections in a row -> lost -> global relocalization on that same frame.
     max_consecutive_rejections: int = 2
     # Optional degeneracy gate: largest translational std (m) from the covariance; None disables it.

@@ -85,17 +85,18 @@ class GlobalLocalizer:
         return score(self.map, frame, T, c.eval_distance)
 
     def localize(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
-                 ff_frame: Described | None = None) -> tuple[Alignment | None, str]:
+                 ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, str]:
         """Best accepted alignment (or None) and a one-line account of the search (ff_frame: the frame's FF
-        descriptors, for 'ff_logo')."""
+        descriptors, for 'ff_logo'; radius: search radius around initial_pose, default global_initial_pose_radius)."""
         c = self.cfg
+        radius = c.global_initial_pose_radius if radius is None else radius
         seeds: list[np.ndarray] = [] if initial_pose is None else [initial_pose]
         if c.global_method == "planar":
             coarse = self._coarse_frame(fine_points)
             center = None if initial_pose is None else initial_pose[:3, 3]
-            seeds += [T for _, T in self.planar().search(coarse.points, coarse.weights, center, c.global_initial_pose_radius)]
+            seeds += [T for _, T in self.planar().search(coarse.points, coarse.weights, center, radius)]
         elif ff_frame is not None:
-            seeds += self._ff_seeds(ff_frame, frame, initial_pose)
+            seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
         hyps = [self.polish(frame, T) for T in seeds]
         hyps += self._ff_logo(fine_points, frame, hyps, initial_pose)
         best, why = self._best(hyps)
@@ -113,14 +114,15 @@ class GlobalLocalizer:
         pts = np.asarray(to_o3d(fine_points).voxel_down_sample(self.planar().cfg.field_resolution).points)
         return frame_points(pts, np.linalg.norm(pts - c.T_base_sensor[:3, 3], axis=1), c.stereo_sigma0, c.stereo_sigma_range2)
 
-    def _ff_seeds(self, ff_frame: Described, frame: FramePoints, initial_pose: np.ndarray | None) -> list[np.ndarray]:
+    def _ff_seeds(self, ff_frame: Described, frame: FramePoints, initial_pose: np.ndarray | None,
+                  radius: float) -> list[np.ndarray]:
         """FF coarse poses per grid crop (or of the crop around the initial pose), best-fitting first."""
         c = self.cfg
         if initial_pose is None:
             crops = [(center, c.global_crop_radius) for center in self.centers()]
         else:
             reach = float(np.linalg.norm(frame.points, axis=1).max(initial=0.0))
-            crops = [(initial_pose[:3, 3], c.global_initial_pose_radius + reach)]
+            crops = [(initial_pose[:3, 3], radius + reach)]
         seeds = [T for center, radius in crops for T in self.engine.hypotheses(ff_frame, center, radius, c.global_ff_hypotheses)]
         # one KD-tree pass ranks them (coarse poses are a voxel or two off: scored at the ICP distance); only the
         # best global_polish_top get the ICP polish, which costs ~100x more

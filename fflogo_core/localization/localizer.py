@@ -147,6 +147,9 @@ class Localizer:
         if self._lost or prediction is None:
             return self._global(sensor, frame, stamp, prediction, timings)
         al, mode, reason = self._track(sensor, frame, prediction, stamp, timings)
+        if al is None and self._last_stamp is not None and stamp - self._last_stamp > c.reacquire_gap:
+            al, why = self._reacquire(sensor, frame, prediction, stamp - self._last_stamp, timings)
+            mode, reason = ("global", "") if al is not None else (mode, f"{reason}; {why}")
         if al is not None:
             return self._accept(al, stamp, mode, n_track, timings)
         self._rejections += 1
@@ -258,7 +261,8 @@ class Localizer:
         return logo_track(self.map, frame, start, c.registration, *args, c.logo_patch_points)[0]
 
     def _ff_start(self, frame: FramePoints, prediction: np.ndarray) -> np.ndarray:
-        """The best-fitting (at eval_distance) of the prediction and the FF coarse poses on the predicted crop."""
+        """The best-fitting (at eval_distance) of the prediction and the FF coarse poses; an FF pose must beat the
+        prediction by ff_min_gain."""
         c = self.cfg
         ff_frame = self._ff_frame(frame)
         if ff_frame is None:
@@ -266,7 +270,9 @@ class Localizer:
         cands = [prediction] + self.engine.tracking_hypotheses(ff_frame, prediction, c.ff_hypotheses)
         probe = frame.points[:: max(1, len(frame.points) // 500)]  # ~500 points rank the candidates
         fits = [self.map.fitness(probe, T, c.eval_distance) for T in cands]
-        best = int(np.argmax(fits))  # first (the prediction) on ties
+        best = int(np.argmax(fits))
+        if best and fits[best] < fits[0] + c.ff_min_gain:  # along a corridor or a wall fitness is flat: no slide
+            best = 0
         if best:
             log.debug("FF start: hypothesis %d fits %.3f vs prediction %.3f", best, fits[best], fits[0])
         return cands[best]
@@ -289,6 +295,18 @@ class Localizer:
                                           1.0, 0.0, al.pose, prediction).accepted:
             self.motion.reset()  # a real jump (kidnap, new initial pose): the old velocity means nothing
         return self._accept(al, stamp, "global", n, timings)
+
+    def _reacquire(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, gap: float,
+                   timings: dict[str, float]) -> tuple[Alignment | None, str]:
+        """After a gap (dropped frames, a long global search, an occlusion) that tracking could not bridge: the
+        global search around the prediction, within the distance max_speed allows (+ crop_margin)."""
+        c = self.cfg
+        radius = min(c.max_speed * gap + c.crop_margin, c.reacquire_max_radius)
+        t = time.perf_counter()
+        al, account = self.global_localizer.localize(self._fine(sensor), frame, prediction, self._ff_frame(frame), radius)
+        timings["reacquire"] = time.perf_counter() - t
+        log.info("reacquire after a %.2f s gap within %.1f m: %s", gap, radius, account)
+        return al, f"reacquire within {radius:.1f} m failed ({account})"
 
     def _thresholds(self, jump_t: float, jump_r: float) -> GateThresholds:
         """Tracking/fallback gate with the given jump limits."""
