@@ -58,13 +58,14 @@ fflogo_localizer:
       crop_margin: 1.0  # extra crop margin (m)
       tracking_refiner: "ff_logo"  # tracking: 'ff_logo' (FF on the map crop + LOGO, default), 'logo' or 'icp' (from the prediction)
       ff_max_points: 600  # FF per frame: most frame points matched
+      ff_voxel: 0.2  # FF grid (m) of the node: map descriptors and frame FPFH
       ff_search_radius: 1.5  # FF per frame: each frame point is matched within this radius (m) of its predicted place
       ff_search_max_nn: 64  # FF per frame: most map descriptors compared per frame point
       ff_correspondences: 300  # FF per frame: mutual matches kept
       ff_tracking_seeds: 32  # LocalizerConfig.ff_tracking_seeds (see its comment in fflogo_core)
       ff_hypotheses: 8  # FF per frame: coarse poses scored next to the prediction
       ff_min_gain: 0.05  # FF per frame: a coarse pose replaces the prediction only when it fits this much better
-      logo_patch_points: 300  # LOGO per frame: most points per key-region patch ICP (0 = all)
+      logo_patch_points: 150  # LOGO per frame: most points per key-region patch ICP (0 = all)
       icp_max_distance: 0.3  # tracking ICP correspondence distance (m)
       icp_max_iterations: 10  # tracking ICP iterations
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)

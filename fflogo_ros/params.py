@@ -82,6 +82,7 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "crop_margin": "extra crop margin (m)",
     "tracking_refiner": "tracking: 'ff_logo' (FF on the map crop + LOGO, default), 'logo' or 'icp' (from the prediction)",
     "ff_max_points": "FF per frame: most frame points matched",
+    "ff_voxel": "FF grid (m) of the node: map descriptors and frame FPFH",
     "ff_search_radius": "FF per frame: each frame point is matched within this radius (m) of its predicted place",
     "ff_search_max_nn": "FF per frame: most map descriptors compared per frame point",
     "ff_correspondences": "FF per frame: mutual matches kept",

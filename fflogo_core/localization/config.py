@@ -57,9 +57,14 @@ class LocalizerConfig:
     tracking_refiner: TrackingRefiner = "ff_logo"
     # FF per frame (ff_engine.py): at most ff_max_points frame points on the FF grid, each matched among the
     # ff_search_max_nn map descriptors nearest its predicted place within ff_search_radius (the reach of FF beyond
-    # the prediction: 0.6 m and 20 deg off at 3 m range is ~1.3 m), the best ff_correspondences matches,
+    # the prediction: 0.8 m and 10 deg off at 3 m range is ~1.3 m), the best ff_correspondences matches,
     # ff_tracking_seeds consistency groups, and ff_hypotheses distinct coarse poses scored next to the prediction.
     ff_max_points: int = 600
+    # The node's FF grid (m; map descriptors and frame FPFH at radius fpfh_radius_factor x this); None: the
+    # registration config's FF grid (2 x voxel_size). 0.2 m: FPFH over 1 m describes a room corner or a shelf, not a
+    # patch of wall; measured on the synthetic room it reaches 0.8 m / 10 deg off the prediction (0.1 m grid:
+    # 0.8 m / 0 deg) and costs 25 ms less per VGA frame (BENCHMARKS.md).
+    ff_voxel: float | None = 0.2
     ff_search_radius: float = 1.5
     ff_search_max_nn: int = 64
     ff_correspondences: int = 300
@@ -70,7 +75,7 @@ class LocalizerConfig:
     ff_min_gain: float = 0.05
     # LOGO per frame: each key-region patch's ICP runs on at most this many of its points (0: all). A patch pose
     # needs a few hundred points; the fused pose is then polished on the whole frame (registration.logo_polish).
-    logo_patch_points: int = 300
+    logo_patch_points: int = 150
     # Point-to-plane ICP: correspondences within icp_max_distance; a constant-velocity prediction is a few cm off,
     # so 0.3 m captures it with margin and 10 iterations converge (relative-change stop ends most earlier).
     icp_max_distance: float = 0.3

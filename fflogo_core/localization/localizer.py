@@ -15,7 +15,7 @@ import logging
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -77,9 +77,10 @@ class Localizer:
         self.engine: FFEngine | None = None
         self.descriptor_cache_status, self.descriptor_seconds = "off", 0.0
         if c.tracking_refiner == "ff_logo" or c.global_method == "ff_logo":
+            ff_reg = c.registration if c.ff_voxel is None else replace(c.registration, feature_voxel_size=c.ff_voxel)
             descriptors, self.descriptor_cache_status, self.descriptor_seconds = load_or_build(
-                map_points, c.registration, descriptor_cache, c.map_tile)
-            self.engine = FFEngine(descriptors, c.registration, c.ff_max_points, c.ff_search_radius, c.ff_search_max_nn,
+                map_points, ff_reg, descriptor_cache, c.map_tile)
+            self.engine = FFEngine(descriptors, ff_reg, c.ff_max_points, c.ff_search_radius, c.ff_search_max_nn,
                                    c.ff_correspondences, c.ff_tracking_seeds, c.registration.seed)
         self.global_localizer = GlobalLocalizer(self.map, c, self.register_fn, self.engine)
         self.global_localizer.prepare()
