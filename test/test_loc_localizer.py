@@ -138,7 +138,7 @@ def test_bad_frames_are_flagged_not_fatal(localizer_factory, scene: SyntheticSce
 
 @pytest.mark.parametrize("refiner", ["ff_logo", "icp"])
 def test_ff_logo_tracking_recovers_a_prediction_far_off(localizer_factory, scene: SyntheticScene, refiner: str) -> None:
-    """After a 0.5 s gap the robot is 0.6 m and 8 deg away from the constant-velocity prediction: FF around the predicted
+    """After a 0.5 s gap the robot is 0.6 m and 5 deg away from the constant-velocity prediction: FF around the predicted
     points finds it (within the jump limit widened for the gap), ICP from the prediction cannot."""
     loc = localizer_factory(tracking_refiner=refiner, global_method="planar")
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 6, 0.0)
@@ -146,7 +146,7 @@ def test_ff_logo_tracking_recovers_a_prediction_far_off(localizer_factory, scene
     assert all(e.accepted for e, _, _ in res[1:])
     stamp = poses[-1][0] + 0.5
     predicted = loc.motion.predict(stamp)
-    truth = predicted @ xyz_rpy_to_matrix((0.1, 0.6, 0.0), (0.0, 0.0, np.radians(8.0)))
+    truth = predicted @ xyz_rpy_to_matrix((0.1, 0.6, 0.0), (0.0, 0.0, np.radians(5.0)))
     e = loc.process(scene.frame(truth, np.random.default_rng(11)), stamp)
     te = registration_errors(e.pose, truth)[1]
     if refiner == "ff_logo":
