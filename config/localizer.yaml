@@ -19,6 +19,7 @@ fflogo_localizer:
     input_qos:
       reliability: "auto"  # input QoS reliability: 'auto' (reliable when every publisher of topics.input offers it, as camera drivers do by default, else best effort; re-checked every second), 'reliable' or 'best_effort'. Large clouds (VGA, 720p) are lost over best effort; a reliable subscriber cannot hear a best-effort publisher
       depth: 1  # input queue depth (keep last); the worker takes the newest cloud anyway
+    worker_queue_depth: 2  # clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest
     map_descriptor_cache: true  # cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the descriptor settings change); false computes them at every start
     topics:
       pose: "/fflogo/pose"  # output geometry_msgs/PoseStamped: pose of base_frame in map_frame
@@ -77,13 +78,13 @@ fflogo_localizer:
       max_jump_rotation_deg: 15.0  # gate: reject a tracking result rotated (deg) from the prediction more than this
       max_speed: 2.0  # jump limit grows by this speed (m/s) times the time since the last accepted pose
       max_yaw_rate_deg: 120.0  # rotation jump limit grows by this rate (deg/s) times the time since the last accepted pose
-      fallback: "none"  # LocalizerConfig.fallback (see its comment in fflogo_core)
+      fallback: "ff"  # LocalizerConfig.fallback (see its comment in fflogo_core)
       fitness_consistency: 0.95  # LocalizerConfig.fitness_consistency (see its comment in fflogo_core)
       fitness_drop_ratio: 0.8  # LocalizerConfig.fitness_drop_ratio (see its comment in fflogo_core)
       fallback_radius: 1.0  # LocalizerConfig.fallback_radius (see its comment in fflogo_core)
       fallback_max_hypotheses: 3  # LocalizerConfig.fallback_max_hypotheses (see its comment in fflogo_core)
       fallback_max_jump_translation: 1.0  # gate for the FF-LOGO fallback on the crop: max jump (m)
-      fallback_max_jump_rotation_deg: 60.0  # gate for the FF-LOGO fallback on the crop: max jump (deg)
+      fallback_max_jump_rotation_deg: 180.0  # gate for the FF-LOGO fallback on the crop: max jump (deg)
       reacquire_gap: 0.5  # a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction
       reacquire_max_radius: 10.0  # largest radius (m) of that search
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized

@@ -1,8 +1,9 @@
 """The `fflogo_localizer` rclpy node: stereo PointCloud2 in, pose of base_link in the LiDAR map out.
 
 Thin by design: parameters (fflogo_ros.params), PointCloud2 parsing (fflogo_ros.pointcloud), and publishing.
-The callbacks only store the latest cloud and commands; one worker thread runs `Localizer.process`, so the
-executor keeps counting (and dropping) frames while a frame is being registered.
+The callbacks only queue the cloud (at most `worker_queue_depth` waiting, the oldest dropped beyond) and commands;
+one worker thread runs `Localizer.process`, so the executor keeps counting (and dropping) frames while a frame is
+being registered.
 """
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import logging
 import sys
 import threading
 import traceback
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -44,30 +46,33 @@ class MapError(RuntimeError):
     """The map file is missing, unreadable or unusable."""
 
 
-class LatestSlot:
-    """One-message mailbox: put() replaces an untaken message (reported as dropped), take() waits for one."""
+class FrameQueue:
+    """Bounded mailbox: put() appends and, past `depth` waiting items, drops the oldest (reported as dropped);
+    take() waits for the oldest. depth 1 = always the latest; depth 2 absorbs one slow frame without a drop."""
 
-    def __init__(self) -> None:
-        """Empty slot."""
+    def __init__(self, depth: int = 1) -> None:
+        """Empty queue holding at most depth items."""
         self._cond = threading.Condition()
-        self._item: Any = None
+        self._items: deque[Any] = deque()
+        self._depth = max(int(depth), 1)
         self._closed = False
 
     def put(self, item: Any) -> bool:
-        """Store item; True when it replaced one that was never taken."""
+        """Store item; True when the oldest waiting item was dropped to make room."""
         with self._cond:
-            replaced = self._item is not None
-            self._item = item
+            self._items.append(item)
+            dropped = len(self._items) > self._depth
+            if dropped:
+                self._items.popleft()
             self._cond.notify()
-            return replaced
+            return dropped
 
     def take(self, timeout: float = 0.2) -> Any:
-        """The latest item, or None after timeout or once closed."""
+        """The oldest waiting item, or None after timeout or once closed."""
         with self._cond:
-            if self._item is None and not self._closed:
+            if not self._items and not self._closed:
                 self._cond.wait(timeout)
-            item, self._item = self._item, None
-            return item
+            return self._items.popleft() if self._items else None
 
     def close(self) -> None:
         """Wake the waiting worker for shutdown."""
@@ -140,7 +145,7 @@ class LocalizerNode(Node):
                                    f"{self.localizer.descriptor_cache_status} ({cache}), "
                                    f"{self.localizer.descriptor_seconds:.2f} s")
         self.T_sensor_base = invert(cfg.T_base_sensor)
-        self._slot = LatestSlot()
+        self._slot = FrameQueue(int(s["worker_queue_depth"]))
         self._commands: list[tuple[str, np.ndarray | None]] = []
         self._cmd_lock = threading.Lock()
         self.last_initial_pose: np.ndarray | None = None  # the latest accepted /initialpose (z fitted)
@@ -202,7 +207,7 @@ class LocalizerNode(Node):
 
     # --- callbacks (executor thread: cheap) --------------------------------------------------------------------------
     def _on_cloud(self, msg: PointCloud2) -> None:
-        """Keep only the latest cloud for the worker; count the one it replaces as dropped."""
+        """Queue the cloud for the worker; count the one it pushes out as dropped."""
         self.stats.on_received(self._slot.put(msg))
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:

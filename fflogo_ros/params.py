@@ -40,6 +40,9 @@ NODE_PARAMS: tuple[Param, ...] = (
           "do by default, else best effort; re-checked every second), 'reliable' or 'best_effort'. Large clouds "
           "(VGA, 720p) are lost over best effort; a reliable subscriber cannot hear a best-effort publisher"),
     Param("input_qos.depth", 1, "input queue depth (keep last); the worker takes the newest cloud anyway"),
+    Param("worker_queue_depth", 2,
+          "clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower "
+          "than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest"),
     Param("map_descriptor_cache", True,
           "cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the "
           "descriptor settings change); false computes them at every start"),

@@ -10,7 +10,7 @@ from ..config import RegistrationConfig, reject_unknown_keys
 
 TrackingRefiner = Literal["ff_logo", "icp", "logo"]
 GlobalMethod = Literal["ff_logo", "planar"]
-FallbackMethod = Literal["planar", "ff_logo", "none"]
+FallbackMethod = Literal["ff", "planar", "ff_logo", "none"]
 
 
 def _eye() -> np.ndarray:
@@ -100,11 +100,12 @@ class LocalizerConfig:
     # more than 0.25 m / 15 deg after a dropped frame or a global search. At 10 Hz (0.2 m, 12 deg) they do not bind.
     max_speed: float = 2.0
     max_yaw_rate_deg: float = 120.0
-    # Fallback when the refinement from the prediction is rejected: 'planar' = the correlative search within
+    # Fallback when the refinement from the prediction is rejected: 'ff' (default) = FF of the frame against the
+    # cached descriptors of the whole crop under the predicted footprint (any rotation: a spin the constant-velocity
+    # model missed), the best fallback_max_hypotheses polished by ICP; 'planar' = the correlative search within
     # fallback_radius of the prediction (all yaws), polished by ICP; 'ff_logo' = the full FF-LOGO pipeline on the
-    # crop (seconds per frame); 'none' (default: FF-LOGO tracking already searches the crop; after
-    # max_consecutive_rejections the global search runs). The fallback may correct more than the tracking gate allows.
-    fallback: FallbackMethod = "none"
+    # crop (seconds per frame); 'none'. The fallback may correct more than the tracking gate allows.
+    fallback: FallbackMethod = "ff"
     # A tracking result that passes the gate but scores below this share of the median fitness of the last 10
     # accepted frames also runs the fallback; the better-scoring of the two is kept (ICP slides in fast turns).
     fitness_consistency: float = 0.95
@@ -114,7 +115,9 @@ class LocalizerConfig:
     fallback_radius: float = 1.0
     fallback_max_hypotheses: int = 3
     fallback_max_jump_translation: float = 1.0
-    fallback_max_jump_rotation_deg: float = 60.0
+    # Any rotation: a wheeled robot spins in place faster than the constant-velocity model follows (the simulated
+    # drives turn 76 deg and 180 deg between two frames); the fitness gates still apply.
+    fallback_max_jump_rotation_deg: float = 180.0
     # A frame that tracking cannot place reacquire_gap s or more after the last accepted pose (frames dropped during
     # a global search, an occlusion) runs the global search around the prediction, within max_speed x gap +
     # crop_margin (at most reacquire_max_radius): the track resumes on the newest frame, not on a stale one.

@@ -108,6 +108,19 @@ class GlobalLocalizer:
         found = self.planar().search(coarse.points, coarse.weights, prediction[:3, 3], radius)
         return [prediction] + [T for _, T in found[: max(count - 1, 0)]]
 
+    def local_ff_hypotheses(self, ff_frame: Described, frame: FramePoints, prediction: np.ndarray, count: int) -> list[np.ndarray]:
+        """The prediction and the best-ranked FF poses on the crop under the predicted footprint (any rotation)."""
+        c = self.cfg
+        center, radius = footprint(prediction, ff_frame.points, c.crop_margin, c.crop_radius)
+        seeds = self.engine.hypotheses(ff_frame, center, radius, c.global_ff_hypotheses * 3)
+        return [prediction] + self._ranked(seeds, frame, max(count - 1, 0))
+
+    def _ranked(self, seeds: list[np.ndarray], frame: FramePoints, top: int) -> list[np.ndarray]:
+        """The top seeds by one KD-tree pass at the ICP distance (coarse poses are a voxel or two off); only these get
+        the ICP polish, which costs ~100x more."""
+        quick = [score(self.map, frame, T, self.cfg.icp_max_distance).fitness for T in seeds]
+        return [seeds[i] for i in np.argsort(-np.asarray(quick), kind="stable")[:top]]
+
     def _coarse_frame(self, fine_points: np.ndarray) -> FramePoints:
         """Frame at the planar field resolution, with stereo-noise weights."""
         c = self.cfg
@@ -124,11 +137,7 @@ class GlobalLocalizer:
             reach = float(np.linalg.norm(frame.points, axis=1).max(initial=0.0))
             crops = [(initial_pose[:3, 3], radius + reach)]
         seeds = [T for center, radius in crops for T in self.engine.hypotheses(ff_frame, center, radius, c.global_ff_hypotheses)]
-        # one KD-tree pass ranks them (coarse poses are a voxel or two off: scored at the ICP distance); only the
-        # best global_polish_top get the ICP polish, which costs ~100x more
-        quick = [score(self.map, frame, T, c.icp_max_distance).fitness for T in seeds]
-        order = np.argsort(-np.asarray(quick), kind="stable")[: c.global_polish_top]
-        return [seeds[i] for i in order]
+        return self._ranked(seeds, frame, c.global_polish_top)
 
     def _ff_logo(self, fine_points: np.ndarray, frame: FramePoints, hyps: list[Alignment], initial_pose: np.ndarray | None) -> list[Alignment]:
         """FF-LOGO on up to global_top_k crops: under the best hypotheses' footprints, else around the initial pose."""

@@ -76,7 +76,7 @@ class Localizer:
         self.register_fn = register_fn or default_register_fn(c.registration)
         self.engine: FFEngine | None = None
         self.descriptor_cache_status, self.descriptor_seconds = "off", 0.0
-        if c.tracking_refiner == "ff_logo" or c.global_method == "ff_logo":
+        if "ff_logo" in (c.tracking_refiner, c.global_method) or c.fallback == "ff":
             ff_reg = c.registration if c.ff_voxel is None else replace(c.registration, feature_voxel_size=c.ff_voxel)
             descriptors, self.descriptor_cache_status, self.descriptor_seconds = load_or_build(
                 map_points, ff_reg, descriptor_cache, c.map_tile)
@@ -152,6 +152,8 @@ class Localizer:
             al, why = self._reacquire(sensor, frame, prediction, stamp - self._last_stamp, timings)
             mode, reason = ("global", "") if al is not None else (mode, f"{reason}; {why}")
         if al is not None:
+            if mode != "tracking" and not gate(self._thresholds(*self._jump_limits(stamp)), 1.0, 0.0, al.pose, prediction).accepted:
+                self.motion.reset()  # a spin or jump the model missed: a velocity from it would overshoot the next frame
             return self._accept(al, stamp, mode, n_track, timings)
         self._rejections += 1
         if self._rejections >= c.max_consecutive_rejections:
@@ -232,11 +234,17 @@ class Localizer:
         return best, mode, ""
 
     def _fallback(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray) -> Alignment | None:
-        """Best polished hypothesis near the prediction: local correlative search, or FF-LOGO on the crop."""
+        """Best polished hypothesis near the prediction: FF on the crop (cached descriptors), the local correlative
+        search, or the full FF-LOGO pipeline on the crop."""
         c = self.cfg
         gl = self.global_localizer
+        ff_frame = self._ff_frame(frame) if c.fallback == "ff" else None
         if c.fallback == "planar":
             hyps = gl.local_hypotheses(self._fine(sensor), prediction, c.fallback_radius, c.fallback_max_hypotheses)
+        elif c.fallback == "ff":
+            if ff_frame is None:
+                return None
+            hyps = gl.local_ff_hypotheses(ff_frame, frame, prediction, c.fallback_max_hypotheses)
         else:
             center, radius = footprint(prediction, frame.points, c.crop_margin, c.crop_radius)
             try:
