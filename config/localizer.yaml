@@ -83,6 +83,7 @@ fflogo_localizer:
       fitness_drop_ratio: 0.8  # LocalizerConfig.fitness_drop_ratio (see its comment in fflogo_core)
       fallback_radius: 1.0  # LocalizerConfig.fallback_radius (see its comment in fflogo_core)
       fallback_max_hypotheses: 3  # LocalizerConfig.fallback_max_hypotheses (see its comment in fflogo_core)
+      fallback_spin_step_deg: 45.0  # fallback 'ff' also tries the prediction turned in place by multiples of this (deg; 0 = off)
       fallback_max_jump_translation: 1.0  # gate for the FF-LOGO fallback on the crop: max jump (m)
       fallback_max_jump_rotation_deg: 180.0  # gate for the FF-LOGO fallback on the crop: max jump (deg)
       reacquire_gap: 0.5  # a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction

@@ -114,6 +114,8 @@ class LocalizerConfig:
     fitness_drop_ratio: float = 0.8
     fallback_radius: float = 1.0
     fallback_max_hypotheses: int = 3
+    # 'ff' also ranks the prediction turned in place by multiples of this (deg; 0: off) next to the FF poses.
+    fallback_spin_step_deg: float = 45.0
     fallback_max_jump_translation: float = 1.0
     # Any rotation: a wheeled robot spins in place faster than the constant-velocity model follows (the simulated
     # drives turn 76 deg and 180 deg between two frames); the fitness gates still apply.

@@ -19,6 +19,7 @@ import logging
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..geometry import to_o3d
 from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
@@ -31,6 +32,13 @@ from .map import LocalizationMap
 from .planar import PlanarSearch, PlanarSearchConfig
 
 log = logging.getLogger(__name__)
+
+
+def spun(T: np.ndarray, yaw_deg: float) -> np.ndarray:
+    """T turned about the map's vertical through its own origin by yaw_deg."""
+    out = T.copy()
+    out[:3, :3] = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix() @ T[:3, :3]
+    return out
 
 
 class GlobalLocalizer:
@@ -109,10 +117,14 @@ class GlobalLocalizer:
         return [prediction] + [T for _, T in found[: max(count - 1, 0)]]
 
     def local_ff_hypotheses(self, ff_frame: Described, frame: FramePoints, prediction: np.ndarray, count: int) -> list[np.ndarray]:
-        """The prediction and the best-ranked FF poses on the crop under the predicted footprint (any rotation)."""
+        """The prediction and the best-ranked of: the FF poses on the crop under the predicted footprint (any
+        rotation), and the prediction turned in place by multiples of fallback_spin_step_deg (a wheeled robot's
+        spin that the constant-velocity model missed)."""
         c = self.cfg
         center, radius = footprint(prediction, ff_frame.points, c.crop_margin, c.crop_radius)
         seeds = self.engine.hypotheses(ff_frame, center, radius, c.global_ff_hypotheses * 3)
+        if c.fallback_spin_step_deg > 0:
+            seeds += [spun(prediction, a) for a in np.arange(c.fallback_spin_step_deg, 360.0 - 1e-6, c.fallback_spin_step_deg)]
         return [prediction] + self._ranked(seeds, frame, max(count - 1, 0))
 
     def _ranked(self, seeds: list[np.ndarray], frame: FramePoints, top: int) -> list[np.ndarray]:
