@@ -20,6 +20,7 @@ fflogo_localizer:
       reliability: "auto"  # input QoS reliability: 'auto' (reliable when every publisher of topics.input offers it, as camera drivers do by default, else best effort; re-checked every second), 'reliable' or 'best_effort'. Large clouds (VGA, 720p) are lost over best effort; a reliable subscriber cannot hear a best-effort publisher
       depth: 1  # input queue depth (keep last); the worker takes the newest cloud anyway
     worker_queue_depth: 2  # clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest
+    catch_up_frames: 30  # dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up
     map_descriptor_cache: true  # cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the descriptor settings change); false computes them at every start
     topics:
       pose: "/fflogo/pose"  # output geometry_msgs/PoseStamped: pose of base_frame in map_frame

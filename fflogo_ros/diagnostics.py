@@ -38,6 +38,7 @@ class FrameStats:
     rejected: int = 0
     malformed: int = 0
     localized: int = 0
+    caught_up: int = 0  # dropped frames tracked after a global search (also in dropped)
     malformed_by_category: Counter = field(default_factory=Counter)
     status: str = INITIALIZING
     failure: str = NONE
@@ -81,6 +82,15 @@ class FrameStats:
             self.fitness, self.alignment_ms, self.last_stamp = fitness, latency_s * 1e3, stamp
             self.last_outcome = "processed"
 
+    def on_caught_up(self, fitness: float, latency_s: float, stamp: Time) -> None:
+        """A frame dropped during a global search was tracked afterwards (it stays counted as dropped)."""
+        with self._lock:
+            self.caught_up += 1
+            self.localized += 1
+            self.status, self.reason, self.mode, self.failure = TRACKING, "", "catch_up", NONE
+            self.fitness, self.alignment_ms, self.last_stamp = fitness, latency_s * 1e3, stamp
+            self.last_outcome = "caught_up"
+
     def on_error(self, status: str, message: str, stamp: Time) -> None:
         """The core raised on a frame (counted as processed and rejected; the node goes on)."""
         with self._lock:
@@ -112,6 +122,7 @@ class FrameStats:
                 "frames_received": self.received, "frames_processed": self.processed,
                 "frames_dropped": self.dropped, "frames_rejected": self.rejected,
                 "frames_malformed": self.malformed, "frames_localized": self.localized,
+                "frames_caught_up": self.caught_up,
                 "malformed_categories": ",".join(f"{k}={v}" for k, v in sorted(self.malformed_by_category.items())),
                 "last_stamp": f"{self.last_stamp.sec}.{self.last_stamp.nanosec:09d}",
                 "last_outcome": self.last_outcome,

@@ -57,13 +57,11 @@ class FrameQueue:
         self._depth = max(int(depth), 1)
         self._closed = False
 
-    def put(self, item: Any) -> bool:
-        """Store item; True when the oldest waiting item was dropped to make room."""
+    def put(self, item: Any) -> Any:
+        """Store item; returns the oldest waiting item when it was dropped to make room, else None."""
         with self._cond:
             self._items.append(item)
-            dropped = len(self._items) > self._depth
-            if dropped:
-                self._items.popleft()
+            dropped = self._items.popleft() if len(self._items) > self._depth else None
             self._cond.notify()
             return dropped
 
@@ -146,6 +144,8 @@ class LocalizerNode(Node):
                                    f"{self.localizer.descriptor_seconds:.2f} s")
         self.T_sensor_base = invert(cfg.T_base_sensor)
         self._slot = FrameQueue(int(s["worker_queue_depth"]))
+        self._backlog: deque[PointCloud2] = deque(maxlen=max(int(s["catch_up_frames"]), 0))  # dropped, newest last
+        self._backlog_lock = threading.Lock()
         self._commands: list[tuple[str, np.ndarray | None]] = []
         self._cmd_lock = threading.Lock()
         self.last_initial_pose: np.ndarray | None = None  # the latest accepted /initialpose (z fitted)
@@ -207,8 +207,12 @@ class LocalizerNode(Node):
 
     # --- callbacks (executor thread: cheap) --------------------------------------------------------------------------
     def _on_cloud(self, msg: PointCloud2) -> None:
-        """Queue the cloud for the worker; count the one it pushes out as dropped."""
-        self.stats.on_received(self._slot.put(msg))
+        """Queue the cloud for the worker; count the one it pushes out as dropped (kept for a catch-up)."""
+        dropped = self._slot.put(msg)
+        self.stats.on_received(dropped is not None)
+        if dropped is not None:
+            with self._backlog_lock:
+                self._backlog.append(dropped)
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         """Check frame and values, fit z to the map, queue the pose for the worker."""
@@ -286,6 +290,38 @@ class LocalizerNode(Node):
                                msg.header.stamp)
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
             self._publish_pose(est, msg.header.stamp)
+        if est.accepted and est.mode == "global":
+            self._catch_up(stamp_to_sec(msg.header.stamp))
+        elif est.accepted:
+            with self._backlog_lock:
+                self._backlog.clear()
+
+    def _catch_up(self, after: float, rounds: int = 5) -> None:
+        """Track through the frames dropped while the global search ran (newer than `after`, oldest first: the
+        motion between two frames is what ICP from the prediction bridges), publishing their poses, in rounds
+        while frames keep being dropped meanwhile."""
+        for _ in range(rounds):
+            with self._backlog_lock:
+                items = [m for m in self._backlog if stamp_to_sec(m.header.stamp) > after]
+                self._backlog.clear()
+            if not items:
+                return
+            frames, msgs = [], []
+            for m in items:
+                try:
+                    frames.append((self._sensor_points(m), stamp_to_sec(m.header.stamp)))
+                    msgs.append(m)
+                except MalformedCloud:
+                    continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
+            estimates = self.localizer.catch_up(frames)
+            for m, est in zip(msgs, estimates):
+                self.stats.on_caught_up(est.fitness, est.latency, m.header.stamp)
+                self._publish_pose(est, m.header.stamp)
+                self._publish_diagnostics()
+            self.get_logger().info(f"caught up {len(estimates)} of {len(frames)} frames dropped during a global search")
+            if len(estimates) < len(frames) or not estimates:
+                return
+            after = frames[-1][1]
 
     def _sensor_points(self, msg: PointCloud2) -> np.ndarray:
         """Points in sensor_frame (clouds in base_frame are moved there); MalformedCloud otherwise."""

@@ -43,6 +43,9 @@ NODE_PARAMS: tuple[Param, ...] = (
     Param("worker_queue_depth", 2,
           "clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower "
           "than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest"),
+    Param("catch_up_frames", 30,
+          "dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest "
+          "frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up"),
     Param("map_descriptor_cache", True,
           "cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the "
           "descriptor settings change); false computes them at every start"),

@@ -132,6 +132,32 @@ class Localizer:
                       est.inlier_rmse, 1e3 * est.latency, est.reason)
             return est
 
+    def catch_up(self, frames: list[tuple[np.ndarray, float]]) -> list[Estimate]:
+        """Track quickly through frames that arrived while a global search ran (oldest first; point-to-plane ICP from
+        the prediction, the tracking gate, no FF and no fallback), so that the next frame is tracked from a fresh
+        pose, not one seconds old. Stops at the first frame the gate rejects; returns the estimates made."""
+        c = self.cfg
+        out: list[Estimate] = []
+        with self._lock:
+            for points, stamp in frames:
+                t0 = time.perf_counter()
+                prediction = self.motion.predict(stamp)
+                if self._lost or prediction is None or (self._last_stamp is not None and stamp <= self._last_stamp):
+                    break
+                frame = self._frame(self._valid(points))
+                if len(frame.points) < c.min_frame_points:
+                    continue
+                args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
+                T = icp_point_to_plane(self.map, frame, prediction, *args)
+                al = score(self.map, frame, T, c.eval_distance)
+                if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
+                            al.covariance).accepted:
+                    break
+                est = self._accept(al, stamp, "tracking", len(frame.points), {"catch_up": time.perf_counter() - t0})
+                est.latency = time.perf_counter() - t0
+                out.append(est)
+        return out
+
     def _process(self, points: np.ndarray, stamp: float) -> Estimate:
         """The state machine for one frame (called under the lock)."""
         c = self.cfg
