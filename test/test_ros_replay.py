@@ -59,3 +59,31 @@ def test_replay_malformed_bag(tmp_path: Path) -> None:
         assert res.files[key].is_file() and res.files[key].stat().st_size > 0, key
     lines = res.files["tum_estimate"].read_text().splitlines()
     assert len(lines) == good and all(len(line.split()) == 8 for line in lines)
+
+
+VGA_SEED = 2_000_710  # test drives: seeds 2_000_000.. (docs/ARCHITECTURE.md)
+
+
+@pytest.mark.slow
+def test_replay_vga_drive_with_the_shipped_engine(tmp_path: Path) -> None:
+    """A 1.5 s drive at 640x480 (organised x,y,z,rgb, point_step 16, 4.9 MB per cloud) through the node as shipped
+    (FF-LOGO tracking, input QoS auto -> reliable): every cloud arrives and is answered and posed, and the map's FF
+    descriptors are cached beside the map."""
+    from fflogo_core.sim.bag import BagConfig, write_drive
+    from fflogo_core.sim.stereo import StereoConfig
+
+    root = tmp_path / "drive"
+    write_drive(root, VGA_SEED, name="vga", cfg=BagConfig(duration=1.5, max_size=12.0, compress=False,
+                                                        stereo=StereoConfig(width=640, height=480)))
+    raw = next(bagio.iter_raw(root / "vga", bagio.CLOUD_TOPIC))[1]
+    msg = deserialize_message(raw, PointCloud2)
+    assert (msg.width, msg.height, msg.point_step) == (640, 480, 16) and [f.name for f in msg.fields] == ["x", "y", "z", "rgb"]
+    res = run_replay(ReplayOptions(bag=root / "vga", out=tmp_path / "out", rate=0.0, initial_pose_from_gt=True,
+                                   frame_timeout=60.0))
+    s = res.summary
+    log = res.files["node_log"].read_text()
+    assert res.node_returncode == 0, log[-2000:]
+    assert s["frames"] == 15 and s["node_frames_received"] == 15 and s["unanswered"] == 0, s
+    assert s["published"] == 15 and s["gross_errors"] == 0 and s["te_median_m"] < 0.02, s
+    assert (root / "map.pcd.ffdesc.npz").is_file() and "cache built" in log
+    assert "reliable subscription" in log
