@@ -82,7 +82,7 @@ class Recorder(Node):
     """Publishes the bag's clouds; records the node's poses and per-frame diagnostics."""
 
     def __init__(self, context: rclpy.Context, topics: dict[str, str], reliability: str = "reliable") -> None:
-        """Create the cloud publisher (keep last 1, given reliability) and the pose / diagnostics / map subscribers."""
+        """Create the cloud publisher (keep last 5, given reliability) and the pose / diagnostics / map subscribers."""
         super().__init__("fflogo_replay", context=context)
         self.cond = threading.Condition()
         self.poses: dict[int, np.ndarray] = {}
@@ -90,7 +90,8 @@ class Recorder(Node):
         self.latest: dict[str, str] = {}
         self.map_received = False
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.cloud_pub = self.create_publisher(PointCloud2, topics["input"], QoSProfile(depth=1, reliability=RELIABILITY[reliability]))
+        # keep last 5, as camera drivers publish (a keep-last-1 reliable writer replaces a large sample before it is acknowledged)
+        self.cloud_pub = self.create_publisher(PointCloud2, topics["input"], QoSProfile(depth=5, reliability=RELIABILITY[reliability]))
         self.create_subscription(PoseStamped, topics["pose"], self._on_pose, deep)
         self.create_subscription(DiagnosticArray, topics["diagnostics"], self._on_diag, deep)
         self.create_subscription(PointCloud2, topics["map"], self._on_map, latched_qos())
