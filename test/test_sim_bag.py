@@ -57,8 +57,8 @@ def test_demo_bag_types_counts_and_stamps():
     for t in topics:
         np.testing.assert_allclose(np.diff(stamps[t]), 1e9 / meta["rate_hz"], atol=2)
     assert len(read_cloud(DEMO / "map.pcd")) == meta["map_points"]
-    size = sum(f.stat().st_size for f in DEMO.rglob("*") if f.is_file())
-    assert size < 20e6
+    size = sum(f.stat().st_size for f in DEMO.rglob("*") if f.is_file() and not f.name.endswith(".ffdesc.npz"))
+    assert size < 20e6  # the bundled files; the node's descriptor cache (gitignored) is written beside the map
 
 
 def _digest(folder: Path) -> dict[str, str]:
