@@ -225,6 +225,12 @@ class LocalizerNode(Node):
         except ValueError as exc:
             self.get_logger().warn(f"/initialpose rejected: {exc}")
             return
+        reach = float(s["localizer.global_initial_pose_radius"])
+        near = (self.map_points[:, 0] - T[0, 3]) ** 2 + (self.map_points[:, 1] - T[1, 3]) ** 2 <= reach * reach
+        if not near.any():  # a click off the map: the search around it could never succeed
+            self.get_logger().warn(f"/initialpose ({T[0, 3]:.2f}, {T[1, 3]:.2f}) rejected: no map point within "
+                                   f"{reach:.1f} m (localizer.global_initial_pose_radius)")
+            return
         if s["initialpose.fit_z"]:
             z = floor_height(self.map_points, T[0, 3], T[1, 3], float(s["initialpose.fit_radius"]))
             if z is None:

@@ -150,12 +150,13 @@ def _initialpose(x: float, y: float, z: float = 0.0, frame: str = "map", w: floa
 
 
 def test_initialpose_checked_and_z_fitted(running: tuple[node_mod.LocalizerNode, Probe]) -> None:
-    """Wrong frame and NaN are rejected; a good one gets z = floor under (x, y) + base_height."""
+    """Wrong frame, NaN and a pose off the map are rejected; a good one gets z = floor under (x, y) + base_height."""
     loc, probe = running
     loc.last_initial_pose = None
     probe.initial_pub.publish(_initialpose(5.0, 4.0, frame="odom"))
     probe.initial_pub.publish(_initialpose(float("nan"), 4.0))
     probe.initial_pub.publish(_initialpose(5.0, 4.0, w=0.0))
+    probe.initial_pub.publish(_initialpose(500.0, -500.0))  # no map under it
     time.sleep(0.5)
     assert loc.last_initial_pose is None
     probe.initial_pub.publish(_initialpose(5.0, 4.0))
@@ -180,3 +181,19 @@ def test_bad_parameter_exits_2(tmp_path: Path) -> None:
     m = room_map(tmp_path / "m.pcd")
     argv = ["localizer", "--ros-args", "-p", f"map_path:={m}", "-p", "localizer.crop_radius:=abc"]
     assert node_mod.main(argv) == node_mod.EXIT_PARAMS
+    argv = ["localizer", "--ros-args", "-p", f"map_path:={m}", "-p", "input_qos.reliability:=sometimes"]
+    assert node_mod.main(argv) == node_mod.EXIT_PARAMS
+
+
+def test_input_reliability_follows_the_publishers() -> None:
+    """'auto' is reliable only when every publisher is; fixed settings win; no publisher keeps the current choice."""
+    from rclpy.qos import ReliabilityPolicy as R
+
+    choose = node_mod.choose_reliability
+    assert choose("auto", [R.RELIABLE, R.RELIABLE], None) == R.RELIABLE
+    assert choose("auto", [R.RELIABLE, R.BEST_EFFORT], R.RELIABLE) == R.BEST_EFFORT
+    assert choose("auto", [], None) == R.BEST_EFFORT and choose("auto", [], R.RELIABLE) == R.RELIABLE
+    assert choose("reliable", [R.BEST_EFFORT], None) == R.RELIABLE
+    assert choose("best_effort", [R.RELIABLE], None) == R.BEST_EFFORT
+    with pytest.raises(ValueError):
+        choose("sometimes", [], None)
