@@ -171,3 +171,19 @@ def test_long_gap_is_reacquired_on_the_newest_frame(localizer_factory, scene: Sy
         assert e.accepted and e.mode == "global" and te < 0.05, e.reason
     else:
         assert not e.accepted and "reacquire" not in e.reason
+
+
+def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_factory, scene: SyntheticScene) -> None:
+    """After the global pose of frame 0, the frames that arrived meanwhile are tracked in order (ICP from the
+    prediction); a frame the gate rejects ends the catch-up, and frames not newer than the last pose are skipped."""
+    loc = localizer_factory()
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 8, 0.0)
+    rng = np.random.default_rng(21)
+    first = next(i for i, (stamp, T) in enumerate(poses[:3]) if loc.process(scene.frame(T, rng), stamp).accepted)
+    later = poses[first + 1:]
+    frames = [(scene.frame(T, rng), stamp) for stamp, T in later]
+    blind = rng.uniform((-1.0, -0.8, 0.4), (1.0, 0.8, 0.6), size=(3000, 3))  # a blinded camera: rejected
+    out = loc.catch_up(frames[:4] + [(blind, later[4][0])] + frames[5:])
+    assert len(out) == 4 and all(e.accepted and e.mode == "tracking" for e in out)
+    assert all(registration_errors(e.pose, T)[1] < 0.05 for e, (_, T) in zip(out, later))
+    assert loc.catch_up(frames[:2]) == []  # older than the last pose
