@@ -7,9 +7,10 @@ are the Localizer's.
 - Global localization: mutual top-k (Gaussian correlation, matching.py) against each candidate crop.
 - Tracking: the crop is per point: each frame point, placed by the prediction, is matched to the most correlated
   map descriptor within `search_radius` of it (the `max_nn` nearest, among one described map point per cell of
-  twice the FF grid), one frame point per map point (the most correlated). FPFH alone is too generic indoors to match a frame against a whole 10 m crop (walls and floors
-  look alike everywhere); the predicted neighbourhood keeps the matches that feature correlation can tell apart,
-  while reaching prediction errors of up to about search_radius (a dropped frame, a jolt, a slip).
+  twice the FF grid), one frame point per map point (the most correlated). FPFH alone is too generic indoors to
+  match a frame against a whole 10 m crop (walls and floors look alike everywhere); the predicted neighbourhood
+  keeps the matches that feature correlation can tell apart, while reaching prediction errors of up to about
+  search_radius (a dropped frame, a jolt, a slip).
 """
 from __future__ import annotations
 
@@ -34,8 +35,8 @@ class FFEngine:
     def __init__(self, descriptors: MapDescriptors, reg: RegistrationConfig, max_points: int, search_radius: float,
                  max_nn: int, correspondences: int, tracking_seeds: int, seed: int = 0) -> None:
         """Keep the map descriptors (and a radius index over them for tracking); the FF grid, radii and coarse
-        settings come from reg. Tracking uses tracking_seeds consistency groups and no RANSAC candidate (cost);
-        global localization uses reg's coarse settings as they are."""
+        settings come from reg, with the best `correspondences` matches. Tracking uses tracking_seeds consistency
+        groups and no RANSAC candidate (cost); global localization reg's coarse settings."""
         self.map = descriptors
         self.reg = reg
         self.ff = replace(reg.at_feature_grid(), num_correspondences=correspondences)
