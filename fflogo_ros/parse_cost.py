@@ -17,7 +17,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 
 from fflogo_core.localization import LocalizerConfig
-from fflogo_core.localization.localizer import Localizer
+from fflogo_core.localization.localizer import tracking_frame, valid_points
 
 from .pointcloud import cloud_to_xyz, xyz_to_cloud
 
@@ -47,8 +47,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=30)
     args = ap.parse_args(argv)
     cfg = LocalizerConfig()
-    loc = Localizer.__new__(Localizer)  # only the frame preprocessing is timed: no map needed
-    loc.cfg = cfg
     print("| resolution | message | deserialise (ms) | cloud_to_xyz (ms) | frame preprocessing (ms) | points -> tracking points |")
     print("|---|---|---|---|---|---|")
     for w, h in RESOLUTIONS:
@@ -62,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
             pts = cloud_to_xyz(msg)
             t_xyz.append(time.perf_counter() - t)
             t = time.perf_counter()
-            frame = loc._frame(loc._valid(pts))
+            frame = tracking_frame(valid_points(pts, cfg), cfg)
             t_pre.append(time.perf_counter() - t)
         print(f"| {w}x{h} | {len(raw) / 1e6:.1f} MB | {_pct(t_de)} | {_pct(t_xyz)} | {_pct(t_pre)} | "
               f"{len(pts)} -> {len(frame.points)} |")

@@ -142,18 +142,25 @@ def _params_file(opts: ReplayOptions) -> Path:
     return Path(get_package_share_directory("fflogo_ros")) / "config" / "localizer.yaml"
 
 
-def _load_topics(params: Path) -> dict[str, str]:
-    """Topic names from the params file (defaults for the ones it does not set)."""
+def _param_group(params: Path, group: str) -> dict[str, Any]:
+    """The `group.*` parameters the params file sets, nested (`group: {k: v}`) or flat (`group.k: v`)."""
     import yaml  # noqa: PLC0415
 
-    from .params import NODE_NAME, NODE_PARAMS  # noqa: PLC0415
+    from .params import NODE_NAME  # noqa: PLC0415
 
     data = yaml.safe_load(params.read_text()) or {}
     values = (data.get(NODE_NAME) or data.get("/**") or {}).get("ros__parameters", {})
+    out = dict(values.get(group, {}))
+    out.update({k.split(".", 1)[1]: v for k, v in values.items() if k.startswith(group + ".")})
+    return out
+
+
+def _load_topics(params: Path) -> dict[str, str]:
+    """Topic names from the params file (defaults for the ones it does not set)."""
+    from .params import NODE_PARAMS  # noqa: PLC0415
+
     topics = {p.name.split(".", 1)[1]: p.default for p in NODE_PARAMS if p.name.startswith("topics.")}
-    flat = dict(values.get("topics", {}))
-    flat.update({k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("topics.")})
-    topics.update(flat)
+    topics.update(_param_group(params, "topics"))
     return topics
 
 
@@ -181,13 +188,7 @@ def _node_command(opts: ReplayOptions, drive: bagio.Drive, params: Path, gt: dic
 
 def _expected_input_reliability(params: Path, opts: ReplayOptions) -> str:
     """The input reliability the node settles on for this replay's publisher ('reliable' / 'best_effort')."""
-    import yaml  # noqa: PLC0415
-
-    from .params import NODE_NAME  # noqa: PLC0415
-
-    data = yaml.safe_load(params.read_text()) or {}
-    values = (data.get(NODE_NAME) or data.get("/**") or {}).get("ros__parameters", {})
-    setting = opts.overrides.get("input_qos.reliability") or values.get("input_qos", {}).get("reliability", "auto")
+    setting = opts.overrides.get("input_qos.reliability") or _param_group(params, "input_qos").get("reliability", "auto")
     chosen = choose_reliability(str(setting).strip('"'), [RELIABILITY[opts.publish_reliability]], None)
     return "reliable" if chosen == RELIABILITY["reliable"] else "best_effort"
 

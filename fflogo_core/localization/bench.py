@@ -207,7 +207,7 @@ def parse_variant(text: str) -> tuple[str, dict]:
     out = {}
     for item in filter(None, rest.split(",")):
         key, _, value = item.partition("=")
-        if not hasattr(LocalizerConfig, key) and key not in LocalizerConfig.__dataclass_fields__:
+        if key not in LocalizerConfig.__dataclass_fields__:
             raise SystemExit(f"unknown LocalizerConfig field {key!r}")
         out[key] = yaml.safe_load(value)
     return name, out

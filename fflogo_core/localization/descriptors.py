@@ -97,15 +97,12 @@ class MapDescriptors:
         """Number of described map points."""
         return len(self.described)
 
-    def crop(self, center: np.ndarray, radius: float, limit: int = 0, seed: int = 0) -> Described:
-        """Described map points within radius (3D) of center; at most limit of them (fixed-seed draw) when > 0."""
+    def crop(self, center: np.ndarray, radius: float) -> Described:
+        """Described map points within radius (3D) of center."""
         center = np.asarray(center, dtype=np.float64)
         idx = self.tiles.candidates(center, radius)
         d2 = ((self.described.points[idx] - center) ** 2).sum(axis=1)
-        idx = idx[d2 <= radius * radius]
-        if 0 < limit < len(idx):
-            idx = np.sort(np.random.default_rng(seed).choice(idx, limit, replace=False))
-        return self.described.subset(idx)
+        return self.described.subset(idx[d2 <= radius * radius])
 
 
 def _read_cache(path: Path, key: str) -> Described | None:

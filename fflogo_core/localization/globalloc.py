@@ -1,11 +1,11 @@
 """Global localization: hypotheses over the whole map (or near an initial pose), FF-LOGO on crops, ICP verification.
 
 Hypothesis sources (`global_method`):
-- 'ff_logo' (default, no prior): the map is cut into crops of radius `global_crop_radius` around a grid of XY
-  positions; FF of the frame against each crop's cached descriptors (ff_engine.py) gives `global_ff_hypotheses`
-  coarse poses per crop.
-- 'planar' (wheeled-robot prior): gravity-aligned correlative search over drivable cells x yaw steps on a
+- 'planar' (wheeled-robot prior, default): gravity-aligned correlative search over drivable cells x yaw steps on a
   likelihood field of the map (planar.py); independent of feature quality.
+- 'ff_logo' (no prior): the map is cut into crops of radius `global_crop_radius` around a grid of XY positions; FF
+  of the frame against each crop's cached descriptors (ff_engine.py) gives `global_ff_hypotheses` coarse poses per
+  crop.
 With an initial pose, the initial pose itself is a hypothesis and the search is limited to
 `global_initial_pose_radius` around it. FF-LOGO (`register_fn`) runs on the crop under the best hypotheses'
 footprint (or around the initial pose) for up to `global_top_k` crops. Every hypothesis is polished by

@@ -3,8 +3,9 @@
 States: no pose / lost -> global localization (whole map, or near an initial pose); tracking -> predict with the
 constant-velocity model and refine (default FF-LOGO: FF of the frame against the cached descriptors of the map crop
 under the predicted footprint, LOGO from the best-fitting of the FF coarse poses and the prediction; or LOGO / ICP
-from the prediction alone), gate; a rejected refinement may fall back (planar search or the full pipeline on the
-crop), gated with a looser jump limit; after
+from the prediction alone), gate; a rejected refinement falls back (default: FF on the whole predicted crop plus
+in-place spins; or the planar search, or the full pipeline on the crop), gated with a looser jump limit; a frame
+tracking cannot place after a gap re-searches around the prediction; after
 `max_consecutive_rejections` rejections in a row the localizer declares itself lost and runs global localization on
 that same frame. A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
@@ -62,6 +63,25 @@ class Estimate:
         return self.status == "tracking"
 
 
+def valid_points(points: np.ndarray, c: LocalizerConfig) -> np.ndarray:
+    """Valid sensor-frame points within [frame_min_range, frame_max_range]."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    with np.errstate(over="ignore", invalid="ignore"):
+        r2 = np.einsum("ij,ij->i", pts, pts)  # NaN / Inf rows compare False below; (0,0,0) rows are r2 = 0
+    return pts[(r2 >= c.frame_min_range**2) & (r2 <= c.frame_max_range**2) & (r2 > 0.0)]
+
+
+def tracking_frame(sensor: np.ndarray, c: LocalizerConfig) -> FramePoints:
+    """Tracking points in base_link: voxelised, at most max_track_points (fixed-seed subsample), noise weights."""
+    if len(sensor) == 0:
+        return FramePoints(np.zeros((0, 3)), np.zeros(0))
+    pts = np.asarray(to_o3d(sensor).voxel_down_sample(c.frame_voxel).points)
+    if len(pts) > c.max_track_points:
+        pts = pts[np.random.default_rng(0).choice(len(pts), c.max_track_points, replace=False)]
+    ranges = np.linalg.norm(pts, axis=1)
+    return frame_points(transform_points(c.T_base_sensor, pts), ranges, c.stereo_sigma0, c.stereo_sigma_range2)
+
+
 class Localizer:
     """Stereo-frame-to-LiDAR-map localizer; see the module docstring for the state machine."""
 
@@ -94,6 +114,7 @@ class Localizer:
         self._rejections = 0
         self._recent_fitness: deque[float] = deque(maxlen=10)
         self._last_covariance = UNKNOWN_COVARIANCE.copy()
+        self._ff_memo: tuple[FramePoints | None, Described | None] = (None, None)  # the last frame's FF descriptors
 
     # --- external commands ---------------------------------------------------------------------------------------
     def set_initial_pose(self, T_map_base: np.ndarray) -> None:
@@ -189,23 +210,12 @@ class Localizer:
         return self._reject(stamp, prediction, mode, reason, n_track, timings)
 
     def _valid(self, points: np.ndarray) -> np.ndarray:
-        """Valid sensor-frame points within [frame_min_range, frame_max_range]."""
-        c = self.cfg
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        with np.errstate(over="ignore", invalid="ignore"):
-            r2 = np.einsum("ij,ij->i", pts, pts)  # NaN / Inf rows compare False below; (0,0,0) rows are r2 = 0
-        return pts[(r2 >= c.frame_min_range**2) & (r2 <= c.frame_max_range**2) & (r2 > 0.0)]
+        """Valid sensor-frame points within range (valid_points)."""
+        return valid_points(points, self.cfg)
 
     def _frame(self, sensor: np.ndarray) -> FramePoints:
-        """Tracking points in base_link: voxelised, at most max_track_points (fixed-seed subsample), noise weights."""
-        c = self.cfg
-        if len(sensor) == 0:
-            return FramePoints(np.zeros((0, 3)), np.zeros(0))
-        pts = np.asarray(to_o3d(sensor).voxel_down_sample(c.frame_voxel).points)
-        if len(pts) > c.max_track_points:
-            pts = pts[np.random.default_rng(0).choice(len(pts), c.max_track_points, replace=False)]
-        ranges = np.linalg.norm(pts, axis=1)
-        return frame_points(transform_points(c.T_base_sensor, pts), ranges, c.stereo_sigma0, c.stereo_sigma_range2)
+        """The tracking frame of valid sensor points (tracking_frame)."""
+        return tracking_frame(sensor, self.cfg)
 
     def _fine(self, sensor: np.ndarray) -> np.ndarray:
         """Frame in base_link at the registration voxel, for FF-LOGO and the global search."""
@@ -214,8 +224,16 @@ class Localizer:
 
     def _ff_frame(self, frame: FramePoints) -> Described | None:
         """FF descriptors of the tracking frame (base_link, already on a grid near the FF grid; None without the FF
-        engine or with too few points)."""
-        return None if self.engine is None else self.engine.describe_frame(frame.points)
+        engine or with too few points); computed once per frame (tracking, fallback and a search may all ask)."""
+        if self.engine is None:
+            return None
+        if self._ff_memo[0] is not frame:
+            self._ff_memo = (frame, self.engine.describe_frame(frame.points))
+        return self._ff_memo[1]
+
+    def _search_ff(self, frame: FramePoints) -> Described | None:
+        """The frame's FF descriptors when the global search uses them ('ff_logo'), else None (not computed)."""
+        return self._ff_frame(frame) if self.cfg.global_method == "ff_logo" else None
 
     def _jump_limits(self, stamp: float) -> tuple[float, float]:
         """Tracking jump limits (m, deg), widened to what max_speed / max_yaw_rate_deg allow since the last pose."""
@@ -228,7 +246,7 @@ class Localizer:
         """Refine from the prediction; if rejected or unusually poor, the fallback. Returns (alignment, mode, reason)."""
         c = self.cfg
         t = time.perf_counter()
-        T = self._refine(sensor, frame, prediction, timings)
+        T = self._refine(frame, prediction, timings)
         al = score(self.map, frame, T, c.eval_distance)
         timings["refine"] = time.perf_counter() - t
         verdict = gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction, al.covariance)
@@ -281,7 +299,7 @@ class Localizer:
         polished = [gl.polish(frame, T) for T in hyps]
         return max(polished, key=lambda a: a.fitness, default=None)
 
-    def _refine(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, timings: dict[str, float]) -> np.ndarray:
+    def _refine(self, frame: FramePoints, prediction: np.ndarray, timings: dict[str, float]) -> np.ndarray:
         """Tracking refinement: FF-LOGO (LOGO from the best-fitting of the FF coarse poses and the prediction), LOGO
         from the prediction, or one weighted point-to-plane ICP from it."""
         c = self.cfg
@@ -317,7 +335,7 @@ class Localizer:
         """Global localization (near the initial pose when one was set); accept or flag."""
         c = self.cfg
         t = time.perf_counter()
-        al, account = self.global_localizer.localize(self._fine(sensor), frame, self._initial_pose, self._ff_frame(frame))
+        al, account = self.global_localizer.localize(self._fine(sensor), frame, self._initial_pose, self._search_ff(frame))
         timings["global"] = time.perf_counter() - t
         n = len(frame.points)
         if al is None:
@@ -338,7 +356,7 @@ class Localizer:
         c = self.cfg
         radius = min(c.max_speed * gap + c.crop_margin, c.reacquire_max_radius)
         t = time.perf_counter()
-        al, account = self.global_localizer.localize(self._fine(sensor), frame, prediction, self._ff_frame(frame), radius)
+        al, account = self.global_localizer.localize(self._fine(sensor), frame, prediction, self._search_ff(frame), radius)
         timings["reacquire"] = time.perf_counter() - t
         log.info("reacquire after a %.2f s gap within %.1f m: %s", gap, radius, account)
         return al, f"reacquire within {radius:.1f} m failed ({account})"

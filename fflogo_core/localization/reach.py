@@ -21,6 +21,7 @@ from .config import LocalizerConfig
 from .localizer import Localizer
 from .synthetic import T_BASE_CAMERA, make_scene
 
+GAP_S = 0.5
 OFFSETS_M = (0.3, 0.5, 0.8, 1.2)
 YAWS_DEG = (0.0, 10.0, 20.0)
 STATE = ("motion", "_initial_pose", "_localized_once", "_lost", "_last_pose", "_last_stamp", "_rejections",
@@ -42,7 +43,7 @@ def sweep(loc: Localizer, scene, seed: int = 11) -> dict[tuple[float, float], st
     for d in OFFSETS_M:
         for yaw in YAWS_DEG:
             loc.__dict__.update(copy.deepcopy(state))
-            stamp = 0.5 + 0.5
+            stamp = 0.5 + GAP_S  # the last tracked frame is at 0.5 s
             truth = loc.motion.predict(stamp) @ xyz_rpy_to_matrix((0.0, d, 0.0), (0.0, 0.0, np.radians(yaw)))
             e = loc.process(scene.frame(truth, np.random.default_rng(seed)), stamp)
             te = registration_errors(e.pose, truth)[1]
