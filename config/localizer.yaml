@@ -22,6 +22,21 @@ fflogo_localizer:
     worker_queue_depth: 2  # clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest
     catch_up_frames: 30  # dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up
     map_descriptor_cache: true  # cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the descriptor settings change); false computes them at every start
+    odom_frame: "odom"  # odometry frame: the parent of base_frame in the robot's odometry (TF / nav_msgs/Odometry)
+    publish_tf: true  # publish map_frame -> odom_frame on topics.tf when odometry is there (so map -> odom -> base_link), else map_frame -> base_frame (odometry.source 'none', or 'auto' before any odometry arrived)
+    transform_tolerance: 0.1  # seconds the published transform is future-dated (as AMCL's transform_tolerance), so TF lookups at the newest sensor time succeed between frames
+    topics:
+      tf: "/tf"  # TF output (tf2_msgs/TFMessage), and the input of odom -> base_link when odometry.source is tf/auto
+    odometry:
+      source: "auto"  # motion prior from wheel odometry: 'topic' (nav_msgs/Odometry on topics.odom), 'tf' (odom_frame -> base_frame on topics.tf), 'auto' (the first of the two that arrives) or 'none' (constant velocity only)
+    topics:
+      odom: "/odom"  # input nav_msgs/Odometry (header.frame_id odom_frame, child_frame_id base_frame)
+    odometry:
+      tolerance: 0.1  # a frame at most this many s newer than the newest odometry sample still uses it; beyond, the frame is predicted at constant velocity (odometry stopped or lags)
+      wait: 0.05  # seconds the worker waits for an odometry sample at or after the frame's stamp
+    stamps:
+      max_future: 2.0  # clouds stamped more than this many s ahead of the node's clock are dropped ('future_stamp'); 0 disables
+      reset_after: 5.0  # a cloud stamped more than this many s before the last one restarts the localization (a replayed or restarted source); a smaller step back is dropped ('out_of_order')
     topics:
       pose: "/fflogo/pose"  # output geometry_msgs/PoseStamped: pose of base_frame in map_frame
       pose_with_covariance: "/fflogo/pose_with_covariance"  # output geometry_msgs/PoseWithCovarianceStamped (covariance from the point-to-plane normal equations)

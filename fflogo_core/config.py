@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Literal
+from functools import cache
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 FeatureKind = Literal["auto", "fpfh", "learned", "hybrid"]
 RefineKind = Literal["logo", "go", "none"]
@@ -30,6 +31,21 @@ SCALED_LENGTHS: dict[str, float] = {"source_max_range": 120.0, "feature_voxel_si
                                     "divergence_max_translation": 5.0}
 # Named scales: RegistrationConfig.preset(name) (README lists them)
 PRESETS: dict[str, float] = {"indoor": 0.05, "outdoor": 0.3}
+
+
+@cache
+def literal_choices(cls: type) -> dict[str, tuple[str, ...]]:
+    """{field: allowed values} for the fields of the dataclass cls annotated with a Literal."""
+    hints = get_type_hints(cls)
+    return {f.name: get_args(hints[f.name]) for f in fields(cls) if get_origin(hints[f.name]) is Literal}
+
+
+def check_choices(instance: Any) -> None:
+    """Raise ValueError naming the first Literal field of the dataclass instance set to a value it does not allow."""
+    for name, allowed in literal_choices(type(instance)).items():
+        value = getattr(instance, name)
+        if value not in allowed:
+            raise ValueError(f"{type(instance).__name__}.{name} must be one of {list(allowed)}, got {value!r}")
 
 
 def reject_unknown_keys(cls: type, data: dict[str, Any]) -> None:
@@ -128,6 +144,10 @@ class RegistrationConfig:
     device: str = "cpu"
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Reject a choice field set to a value it does not allow."""
+        check_choices(self)
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "RegistrationConfig":

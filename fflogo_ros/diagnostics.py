@@ -49,6 +49,10 @@ class FrameStats:
     last_stamp: Time = field(default_factory=Time)
     last_outcome: str = ""  # what happened to the frame at last_stamp: "malformed" or "processed"
     input_reliability: str = ""  # QoS reliability of the current input subscription
+    odometry_source: str = "none"  # where the motion prior's odometry comes from: topic, tf or none
+    frames_odometry: int = 0  # frames predicted from the odometry delta
+    odometry_rejected: int = 0  # odometry samples dropped (wrong frames, NaN, out of order)
+    stamp_resets: int = 0  # jumps of the input clock backwards that restarted the localization
     _recent: deque = field(default_factory=deque)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -71,10 +75,11 @@ class FrameStats:
             self.last_outcome = "malformed"
 
     def on_estimate(self, status: str, accepted: bool, reason: str, mode: str, fitness: float, latency_s: float,
-                    stamp: Time) -> None:
-        """The core handled a frame."""
+                    stamp: Time, odometry: bool = False) -> None:
+        """The core handled a frame (predicted from odometry or not)."""
         with self._lock:
             self.processed += 1
+            self.frames_odometry += int(odometry)
             self.localized += int(accepted)
             self.rejected += int(not accepted)
             self.status, self.reason, self.mode = status, reason, mode
@@ -127,6 +132,8 @@ class FrameStats:
                 "last_stamp": f"{self.last_stamp.sec}.{self.last_stamp.nanosec:09d}",
                 "last_outcome": self.last_outcome,
                 "input_reliability": self.input_reliability,
+                "odometry_source": self.odometry_source, "frames_odometry": self.frames_odometry,
+                "odometry_rejected": self.odometry_rejected, "stamp_resets": self.stamp_resets,
             }
             message = self.status if failure == NONE else f"{self.status}: {failure}"
         status = DiagnosticStatus(level=level, name=STATUS_NAME, message=message, hardware_id=hardware_id,

@@ -9,8 +9,9 @@ from sensor_msgs.msg import PointCloud2
 from . import pointcloud as pc
 
 # Categories corrupt() can produce, in the order a malformed bag cycles through them.
+# (OUT_OF_ORDER depends on the frame before: not a property of one message.)
 KINDS = (pc.MISSING_XYZ, pc.POINT_STEP_TOO_SMALL, pc.TRUNCATED, pc.EMPTY, pc.NO_VALID_POINTS, pc.UNKNOWN_FRAME,
-         pc.UNSUPPORTED_DATATYPE, pc.BAD_ROW_STEP)
+         pc.UNSUPPORTED_DATATYPE, pc.BAD_ROW_STEP, pc.BAD_STAMP, pc.FUTURE_STAMP)
 
 
 def corrupt(msg: PointCloud2, kind: str) -> PointCloud2:
@@ -32,6 +33,10 @@ def corrupt(msg: PointCloud2, kind: str) -> PointCloud2:
         next(f for f in m.fields if f.name == "y").datatype = 99
     elif kind == pc.BAD_ROW_STEP:
         m.row_step = max(m.point_step * m.width - 1, 1)
+    elif kind == pc.BAD_STAMP:
+        m.header.stamp.nanosec = 4_000_000_000  # not a normalised time
+    elif kind == pc.FUTURE_STAMP:
+        m.header.stamp.sec = 2**31 - 1  # 2038
     else:
         raise ValueError(f"unknown malformed kind {kind!r}; one of {KINDS}")
     return m

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import sys
 import threading
+import time
 import traceback
 from collections import deque
 from pathlib import Path
@@ -19,10 +20,13 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidTopicNameException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.service import Service
+from rclpy.timer import Timer
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
@@ -34,10 +38,13 @@ from fflogo_core.localization import Estimate, Localizer
 from fflogo_core.localization.descriptors import cache_path_for
 
 from . import diagnostics as diag
+from . import tf as tf_out
 from .convert import covariance_to_msg, matrix_to_pose_msg, pose_msg_to_matrix, stamp_to_sec
 from .initial_pose import floor_height
-from .params import NODE_NAME, Settings, all_params
+from .odometry import OdometryBuffer
+from .params import NODE_NAME, ParamError, Settings, all_params, check_params_files, check_value, unknown_names
 from .pointcloud import UNKNOWN_FRAME, MalformedCloud, cloud_to_xyz, xyz_to_cloud
+from .stamps import CLOCK_RESET, check_stamp
 
 EXIT_OK, EXIT_MAP, EXIT_PARAMS = 0, 1, 2
 
@@ -121,13 +128,37 @@ def load_map(path: str) -> np.ndarray:
         raise MapError(f"cannot load map_path {str(p.resolve())!r}: {exc}") from exc
 
 
-class LocalizerNode(Node):
-    """rclpy node around fflogo_core.localization.Localizer."""
+class LocalizerRuntime:
+    """The node's work, shared by the plain node and the lifecycle node (mixed into an rclpy Node).
 
-    def __init__(self, **node_kwargs: Any) -> None:
-        """Declare parameters, load the map (MapError when it fails), create the I/O and start the worker."""
-        super().__init__(NODE_NAME, **node_kwargs)
-        self.settings = self._declare()
+    Stages as in a managed node: _declare (parameters, at construction), _configure (map, localizer, publishers,
+    worker), _activate (subscriptions, service, timers), _deactivate (they go; the worker idles), _cleanup (all goes).
+    """
+
+    settings: Settings
+
+    # --- set-up ----------------------------------------------------------------------------------------------------
+    def _declare(self) -> Settings:
+        """Declare every parameter with its description; ParamError for a value of the wrong type or choice and for
+        parameters given for this node that it does not declare (typos)."""
+        values: dict[str, Any] = {}
+        params = all_params()
+        for p in params:
+            # typed here, not by rclpy (whose errors name no allowed values): any type is accepted, then checked
+            desc = ParameterDescriptor(description=p.description, dynamic_typing=True)
+            values[p.name] = check_value(p, self.declare_parameter(p.name, p.default, desc).value)
+        overrides = getattr(self, "_parameter_overrides", {})  # rclpy: the values given for this node
+        line = unknown_names(list(overrides), [p.name for p in params] + list(self._parameters))
+        if line:
+            raise ParamError(line)
+        return Settings(values)
+
+    def _make_publisher(self, msg_type: Any, topic: str, qos: Any) -> Any:
+        """A publisher (the lifecycle node makes lifecycle publishers)."""
+        return self.create_publisher(msg_type, topic, qos)
+
+    def _configure(self) -> None:
+        """Load the map and build the localizer (MapError when it fails); create the publishers; start the worker."""
         s = self.settings
         self.stats = diag.FrameStats(overload_window=int(s["overload_window"]), overload_ratio=float(s["overload_ratio"]))
         cfg = s.localizer_config()
@@ -151,34 +182,75 @@ class LocalizerNode(Node):
         self.last_initial_pose: np.ndarray | None = None  # the latest accepted /initialpose (z fitted)
         if s.initial_pose is not None:
             self._commands.append(("initial_pose", s.initial_pose))
-        self.pose_pub = self.create_publisher(PoseStamped, s["topics.pose"], 10)
-        self.pose_cov_pub = self.create_publisher(PoseWithCovarianceStamped, s["topics.pose_with_covariance"], 10)
-        self.diag_pub = self.create_publisher(DiagnosticArray, s["topics.diagnostics"], 10)
-        self.map_pub = self.create_publisher(PointCloud2, s["topics.map"], latched_qos())
+        self.odometry = OdometryBuffer(tolerance=float(s["odometry.tolerance"]))
+        self._odom_source: str | None = None if s["odometry.source"] == "auto" else s["odometry.source"]
+        self.stats.odometry_source = "none" if s["odometry.source"] in ("auto", "none") else s["odometry.source"]
+        self._last_frame_stamp: float | None = None
+        self._T_map_odom: np.ndarray | None = None
+        self._publish_tf = bool(s["publish_tf"]) and tf_out.available()
+        if s["publish_tf"] and not tf_out.available():
+            self.get_logger().warn("publish_tf: tf2_msgs is not installed (./dev setup builds it; a ROS install has "
+                                   "it); no transform is published")
+        self.pose_pub = self._make_publisher(PoseStamped, s["topics.pose"], 10)
+        self.pose_cov_pub = self._make_publisher(PoseWithCovarianceStamped, s["topics.pose_with_covariance"], 10)
+        self.diag_pub = self._make_publisher(DiagnosticArray, s["topics.diagnostics"], 10)
+        self.map_pub = self._make_publisher(PointCloud2, s["topics.map"], latched_qos())
+        self.tf_pub = self._make_publisher(tf_out.TFMessage, s["topics.tf"], tf_out.TF_QOS) if self._publish_tf else None
+        self._io: list[Any] = []  # subscriptions, service and timers of the active state
         self._cloud_sub = None
         self._reliability: ReliabilityPolicy | None = None
-        self._update_input_subscription()
-        if s["input_qos.reliability"] == "auto":
-            self.create_timer(1.0, self._update_input_subscription)
-        self.create_subscription(PoseWithCovarianceStamped, s["topics.initialpose"], self._on_initialpose, 10)
-        self.create_service(Trigger, s["services.relocalize"], self._on_relocalize)
-        self.create_timer(max(float(s["diagnostics_period"]), 0.05), self._publish_diagnostics)
-        self._publish_map()
         self._running = True
         self._worker = threading.Thread(target=self._work, name="fflogo_worker", daemon=True)
         self._worker.start()
-        self.get_logger().info(f"ready ({Path(__file__).parent}): {s['topics.input']} ({s['sensor_frame']}) -> {s['topics.pose']} "
-                               f"({s['map_frame']} <- {s['base_frame']})")
 
-    # --- set-up ----------------------------------------------------------------------------------------------------
-    def _declare(self) -> Settings:
-        """Declare every parameter with its description; return their values."""
-        values: dict[str, Any] = {}
-        for p in all_params():
-            dynamic = isinstance(p.default, float)  # a float parameter also accepts an int in YAML (10 vs 10.0)
-            desc = ParameterDescriptor(description=p.description, dynamic_typing=dynamic)
-            values[p.name] = self.declare_parameter(p.name, p.default, desc).value
-        return Settings(values)
+    def _activate(self) -> None:
+        """Subscribe the input, /initialpose and odometry, serve relocalize, start the timers, publish the map."""
+        s = self.settings
+        self._update_input_subscription()
+        if s["input_qos.reliability"] == "auto":
+            self._io.append(self.create_timer(1.0, self._update_input_subscription))
+        self._io.append(self.create_subscription(PoseWithCovarianceStamped, s["topics.initialpose"], self._on_initialpose, 10))
+        if s["odometry.source"] in ("topic", "auto"):
+            self._io.append(self.create_subscription(Odometry, s["topics.odom"], self._on_odometry, 100))
+        if s["odometry.source"] in ("tf", "auto") and tf_out.available():
+            self._io.append(self.create_subscription(tf_out.TFMessage, s["topics.tf"], self._on_tf, tf_out.TF_QOS))
+        # a deep request queue: a burst of callers (50 at once) all get their answer
+        self._io.append(self.create_service(Trigger, s["services.relocalize"], self._on_relocalize,
+                                            qos_profile=QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)))
+        self._io.append(self.create_timer(max(float(s["diagnostics_period"]), 0.05), self._publish_diagnostics))
+        self._publish_map()
+        self.get_logger().info(f"ready ({Path(__file__).parent}): {s['topics.input']} ({s['sensor_frame']}) -> {s['topics.pose']} "
+                               f"({s['map_frame']} <- {s['base_frame']}); odometry {s['odometry.source']}, "
+                               f"tf {'on' if self._publish_tf else 'off'}")
+
+    def _deactivate(self) -> None:
+        """Stop listening: the subscriptions, service and timers go; queued frames are dropped."""
+        for entity in self._io + ([self._cloud_sub] if self._cloud_sub is not None else []):
+            if isinstance(entity, Timer):
+                entity.cancel()
+                self.destroy_timer(entity)
+            elif isinstance(entity, Service):
+                self.destroy_service(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._io, self._cloud_sub, self._reliability = [], None, None
+        while self._slot.take(timeout=0.0) is not None:
+            pass
+
+    def _cleanup(self) -> None:
+        """Stop the worker (the current frame finishes first) and release the publishers, localizer and map."""
+        self._running = False
+        self._slot.close()
+        self._worker.join(timeout=30.0)
+        for pub in (self.pose_pub, self.pose_cov_pub, self.diag_pub, self.map_pub, self.tf_pub):
+            if pub is not None:
+                self._destroy_publisher(pub)
+        self.localizer = None
+        self.map_points = None
+
+    def _destroy_publisher(self, pub: Any) -> None:
+        """Destroy a publisher made by _make_publisher."""
+        self.destroy_publisher(pub)
 
     def _update_input_subscription(self) -> None:
         """(Re)create the input subscription when the chosen reliability changes (see choose_reliability)."""
@@ -214,6 +286,37 @@ class LocalizerNode(Node):
             with self._backlog_lock:
                 self._backlog.append(dropped)
 
+    def _add_odometry(self, source: str, parent: str, child: str, stamp: Any, T: Any) -> None:
+        """One odometry sample (T: the pose message or transform -> matrix callable) from source, frames checked."""
+        s = self.settings
+        if self._odom_source is None:
+            self._odom_source = self.stats.odometry_source = source  # 'auto': the first source that delivers
+            self.get_logger().info(f"odometry from {source}: the motion prior follows {s['odom_frame']} -> {s['base_frame']}")
+        if source != self._odom_source:
+            return
+        try:
+            if parent != s["odom_frame"] or child != s["base_frame"]:
+                raise ValueError(f"frames {parent!r} -> {child!r}, expected {s['odom_frame']!r} -> {s['base_frame']!r}")
+            ok = self.odometry.add(stamp_to_sec(stamp), T())
+        except ValueError as exc:
+            ok = False
+            self.get_logger().warn(f"odometry sample dropped: {exc}", throttle_duration_sec=5.0)
+        if not ok:
+            self.stats.odometry_rejected += 1
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        """nav_msgs/Odometry: T_odom_base at its stamp."""
+        self._add_odometry("topic", msg.header.frame_id, msg.child_frame_id, msg.header.stamp,
+                           lambda: pose_msg_to_matrix(msg.pose.pose))
+
+    def _on_tf(self, msg: Any) -> None:
+        """tf2_msgs/TFMessage: the odom_frame -> base_frame transforms in it (others, ours included, are ignored)."""
+        s = self.settings
+        for t in msg.transforms:
+            if t.header.frame_id == s["odom_frame"] and t.child_frame_id == s["base_frame"]:
+                self._add_odometry("tf", t.header.frame_id, t.child_frame_id, t.header.stamp,
+                                   lambda t=t: tf_out.transform_to_matrix(t))
+
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         """Check frame and values, fit z to the map, queue the pose for the worker."""
         s = self.settings
@@ -243,12 +346,13 @@ class LocalizerNode(Node):
             self._commands.append(("initial_pose", T))
 
     def _on_relocalize(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """Queue a global relocalization for the next frame."""
+        """Queue a global relocalization for the next frame (requests queued meanwhile make one search)."""
         with self._cmd_lock:
-            self._commands.append(("relocalize", None))
+            if ("relocalize", None) not in self._commands:
+                self._commands.append(("relocalize", None))
         response.success = True
         response.message = "relocalization requested: the next frame is localized globally"
-        self.get_logger().info(response.message)
+        self.get_logger().info(response.message, throttle_duration_sec=1.0)
         return response
 
     def _publish_diagnostics(self) -> None:
@@ -281,26 +385,60 @@ class LocalizerNode(Node):
             else:
                 self.localizer.relocalize()
 
+    def _drop(self, exc: MalformedCloud, stamp: Any) -> None:
+        """Count and log (throttled) a cloud that cannot be used."""
+        self.stats.on_malformed(exc.category, stamp)
+        self.get_logger().warn(f"malformed cloud dropped ({self.stats.malformed} so far): {exc}",
+                               throttle_duration_sec=float(self.settings["malformed_log_period"]))
+
+    def _check_stamp(self, stamp: Any) -> None:
+        """MalformedCloud for a bad stamp; a jump of the clock backwards restarts the localization."""
+        s = self.settings
+        now = self.get_clock().now().nanoseconds * 1e-9
+        verdict = check_stamp(stamp, now, self._last_frame_stamp, float(s["stamps.max_future"]),
+                              float(s["stamps.reset_after"]))
+        if verdict == CLOCK_RESET:
+            self.get_logger().warn(f"input clock jumped back by {self._last_frame_stamp - stamp_to_sec(stamp):.1f} s "
+                                   "(restarted source?): localizing globally again")
+            self.stats.stamp_resets += 1
+            self.localizer.relocalize()
+            self.odometry.clear()
+            with self._backlog_lock:
+                self._backlog.clear()
+
     def _handle(self, msg: PointCloud2) -> None:
-        """Parse, localize and publish one cloud."""
+        """Check, parse, localize and publish one cloud."""
         s = self.settings
         try:
+            self._check_stamp(msg.header.stamp)
             points = self._sensor_points(msg)
         except MalformedCloud as exc:
-            self.stats.on_malformed(exc.category, msg.header.stamp)
-            self.get_logger().warn(f"malformed cloud dropped ({self.stats.malformed} so far): {exc}",
-                                   throttle_duration_sec=float(s["malformed_log_period"]))
+            self._drop(exc, msg.header.stamp)
             return
-        est = self.localizer.process(points, stamp_to_sec(msg.header.stamp))
+        stamp = stamp_to_sec(msg.header.stamp)
+        self._last_frame_stamp = stamp
+        odom = self._odometry_at(stamp, wait=True)
+        est = self.localizer.process(points, stamp, odom)
         self.stats.on_estimate(est.status, est.accepted, est.reason, est.mode, est.fitness, est.latency,
-                               msg.header.stamp)
+                               msg.header.stamp, odometry=odom is not None)
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
-            self._publish_pose(est, msg.header.stamp)
+            self._publish_pose(est, msg.header.stamp, odom)
         if est.accepted and est.mode == "global":
-            self._catch_up(stamp_to_sec(msg.header.stamp))
+            self._catch_up(stamp)
         elif est.accepted:
             with self._backlog_lock:
                 self._backlog.clear()
+
+    def _odometry_at(self, stamp: float, wait: bool = False) -> np.ndarray | None:
+        """T_odom_base at stamp (waiting up to odometry.wait for a sample at or after it), or None."""
+        if self._odom_source in (None, "none"):
+            return None
+        newest = self.odometry.newest_stamp
+        if wait and newest is not None and newest < stamp:
+            deadline = time.monotonic() + float(self.settings["odometry.wait"])
+            while time.monotonic() < deadline and (self.odometry.newest_stamp or 0.0) < stamp:
+                time.sleep(0.002)
+        return self.odometry.at(stamp)
 
     def _catch_up(self, after: float, rounds: int = 5) -> None:
         """Track through the frames dropped while the global search ran (newer than `after`, oldest first: the
@@ -315,14 +453,16 @@ class LocalizerNode(Node):
             frames, msgs = [], []
             for m in items:
                 try:
-                    frames.append((self._sensor_points(m), stamp_to_sec(m.header.stamp)))
+                    t = stamp_to_sec(m.header.stamp)
+                    frames.append((self._sensor_points(m), t, self._odometry_at(t)))
                     msgs.append(m)
                 except MalformedCloud:
                     continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
             estimates = self.localizer.catch_up(frames)
-            for m, est in zip(msgs, estimates):
+            for m, (_, _, odom), est in zip(msgs, frames, estimates):
                 self.stats.on_caught_up(est.fitness, est.latency, m.header.stamp)
-                self._publish_pose(est, m.header.stamp)
+                self._publish_pose(est, m.header.stamp, odom)
+                self._last_frame_stamp = est.stamp
                 self._publish_diagnostics()
             self.get_logger().info(f"caught up {len(estimates)} of {len(frames)} frames dropped during a global search")
             if len(estimates) < len(frames) or not estimates:
@@ -338,15 +478,45 @@ class LocalizerNode(Node):
         points = cloud_to_xyz(msg)
         return points if frame == s["sensor_frame"] else transform_points(self.T_sensor_base, points)
 
-    def _publish_pose(self, est: Estimate, stamp: Any) -> None:
-        """PoseStamped and PoseWithCovarianceStamped of base_frame in map_frame, stamped with the input stamp."""
-        header = Header(frame_id=self.settings["map_frame"], stamp=stamp)
+    def _publish_pose(self, est: Estimate, stamp: Any, odom: np.ndarray | None) -> None:
+        """PoseStamped and PoseWithCovarianceStamped of base_frame in map_frame, stamped with the input stamp; the
+        transform on /tf for an accepted pose."""
+        s = self.settings
+        header = Header(frame_id=s["map_frame"], stamp=stamp)
         pose = matrix_to_pose_msg(est.pose)
         self.pose_pub.publish(PoseStamped(header=header, pose=pose))
         msg = PoseWithCovarianceStamped(header=header)
         msg.pose.pose = pose
         msg.pose.covariance = covariance_to_msg(est.covariance)
         self.pose_cov_pub.publish(msg)
+        if est.accepted and self.tf_pub is not None:
+            self._publish_transform(est.pose, stamp, odom)
+
+    def _publish_transform(self, T_map_base: np.ndarray, stamp: Any, odom: np.ndarray | None) -> None:
+        """map -> odom when odometry is in use (from this frame's odometry pose, else the last map -> odom again),
+        map -> base_link without odometry; future-dated by transform_tolerance."""
+        s = self.settings
+        when = tf_out.future_dated(stamp, float(s["transform_tolerance"]))
+        if self._odom_source in (None, "none"):
+            t = tf_out.transform_msg(T_map_base, s["map_frame"], s["base_frame"], when)
+        else:
+            if odom is not None:
+                self._T_map_odom = tf_out.map_to_odom(T_map_base, odom)
+            if self._T_map_odom is None:
+                return
+            t = tf_out.transform_msg(self._T_map_odom, s["map_frame"], s["odom_frame"], when)
+        self.tf_pub.publish(tf_out.TFMessage(transforms=[t]))
+
+
+class LocalizerNode(LocalizerRuntime, Node):
+    """The plain rclpy node: configured and active from construction."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        """Declare parameters (ParamError), load the map (MapError), create the I/O and start the worker."""
+        Node.__init__(self, NODE_NAME, **node_kwargs)
+        self.settings = self._declare()
+        self._configure()
+        self._activate()
 
     def close(self) -> None:
         """Stop the worker thread (the current frame finishes first)."""
@@ -355,24 +525,32 @@ class LocalizerNode(Node):
         self._worker.join(timeout=30.0)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Console script `localizer`: run the node until Ctrl-C; exit 1 when the map cannot be loaded."""
+def run(make_node: Any, argv: list[str] | None = None, activate: Any = None) -> int:
+    """Run the node make_node(context-free kwargs) builds until Ctrl-C: exit 1 when the map cannot be loaded, 2 on a
+    bad parameter, params file or ROS argument (one line, no traceback). activate(node) runs before spinning."""
     args = sys.argv if argv is None else argv
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")  # fflogo_core's logs
-    rclpy.init(args=args)
-    logger = rclpy.logging.get_logger(NODE_NAME)
-    node: LocalizerNode | None = None
+    rlog = rclpy.logging.get_logger(NODE_NAME)  # rcutils logging works before rclpy.init
+    try:
+        check_params_files(args)
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 - rclpy.init raises RCLError etc. on bad ROS arguments
+        rlog.fatal(f"bad parameter or ROS argument: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+        return EXIT_PARAMS
+    node = None
     code = EXIT_OK
     try:
-        node = LocalizerNode()
+        node = make_node()
+        if activate is not None:
+            activate(node)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except MapError as exc:
-        logger.fatal(str(exc))
+        rlog.fatal(str(exc))
         code = EXIT_MAP
-    except (ValueError, ParameterException, InvalidTopicNameException) as exc:
-        logger.fatal(f"bad parameter: {exc}")
+    except (ValueError, TypeError, ParameterException, InvalidTopicNameException) as exc:
+        rlog.fatal(f"bad parameter: {exc}")
         code = EXIT_PARAMS
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -383,6 +561,11 @@ def main(argv: list[str] | None = None) -> int:
         if rclpy.ok():
             rclpy.shutdown()
     return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script `localizer`: the plain node."""
+    return run(LocalizerNode, argv)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,15 @@
 """The node's ROS parameters: one table of names, defaults and descriptions, and their mapping onto LocalizerConfig."""
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+import yaml
 
-from fflogo_core.config import RegistrationConfig
+from fflogo_core.config import RegistrationConfig, literal_choices
 from fflogo_core.geometry import xyz_rpy_to_matrix
 from fflogo_core.localization.config import LocalizerConfig
 
@@ -21,6 +23,11 @@ class Param:
     name: str
     default: Any
     description: str
+    choices: tuple[str, ...] = ()  # allowed values of a string parameter (empty: any string)
+
+
+class ParamError(ValueError):
+    """A parameter value the node cannot use; the message names the parameter and what it allows."""
 
 
 # Node-level parameters (names as in config/localizer.yaml).
@@ -38,7 +45,8 @@ NODE_PARAMS: tuple[Param, ...] = (
     Param("input_qos.reliability", "auto",
           "input QoS reliability: 'auto' (reliable when every publisher of topics.input offers it, as camera drivers "
           "do by default, else best effort; re-checked every second), 'reliable' or 'best_effort'. Large clouds "
-          "(VGA, 720p) are lost over best effort; a reliable subscriber cannot hear a best-effort publisher"),
+          "(VGA, 720p) are lost over best effort; a reliable subscriber cannot hear a best-effort publisher",
+          ("auto", "reliable", "best_effort")),
     Param("input_qos.depth", 1, "input queue depth (keep last); the worker takes the newest cloud anyway"),
     Param("worker_queue_depth", 2,
           "clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower "
@@ -49,6 +57,28 @@ NODE_PARAMS: tuple[Param, ...] = (
     Param("map_descriptor_cache", True,
           "cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the "
           "descriptor settings change); false computes them at every start"),
+    Param("odom_frame", "odom", "odometry frame: the parent of base_frame in the robot's odometry (TF / nav_msgs/Odometry)"),
+    Param("publish_tf", True,
+          "publish map_frame -> odom_frame on topics.tf when odometry is there (so map -> odom -> base_link), else "
+          "map_frame -> base_frame (odometry.source 'none', or 'auto' before any odometry arrived)"),
+    Param("transform_tolerance", 0.1,
+          "seconds the published transform is future-dated (as AMCL's transform_tolerance), so TF lookups at the "
+          "newest sensor time succeed between frames"),
+    Param("topics.tf", "/tf", "TF output (tf2_msgs/TFMessage), and the input of odom -> base_link when odometry.source is tf/auto"),
+    Param("odometry.source", "auto",
+          "motion prior from wheel odometry: 'topic' (nav_msgs/Odometry on topics.odom), 'tf' (odom_frame -> "
+          "base_frame on topics.tf), 'auto' (the first of the two that arrives) or 'none' (constant velocity only)",
+          ("auto", "topic", "tf", "none")),
+    Param("topics.odom", "/odom", "input nav_msgs/Odometry (header.frame_id odom_frame, child_frame_id base_frame)"),
+    Param("odometry.tolerance", 0.1,
+          "a frame at most this many s newer than the newest odometry sample still uses it; beyond, the frame is "
+          "predicted at constant velocity (odometry stopped or lags)"),
+    Param("odometry.wait", 0.05, "seconds the worker waits for an odometry sample at or after the frame's stamp"),
+    Param("stamps.max_future", 2.0,
+          "clouds stamped more than this many s ahead of the node's clock are dropped ('future_stamp'); 0 disables"),
+    Param("stamps.reset_after", 5.0,
+          "a cloud stamped more than this many s before the last one restarts the localization (a replayed or "
+          "restarted source); a smaller step back is dropped ('out_of_order')"),
     Param("topics.pose", "/fflogo/pose", "output geometry_msgs/PoseStamped: pose of base_frame in map_frame"),
     Param("topics.pose_with_covariance", "/fflogo/pose_with_covariance",
           "output geometry_msgs/PoseWithCovarianceStamped (covariance from the point-to-plane normal equations)"),
@@ -162,6 +192,7 @@ def _ros_default(value: Any, annotation: str) -> Any:
 def _group_params(prefix: str, instance: Any, descriptions: dict[str, str]) -> list[Param]:
     """`prefix.<field>` for every scalar field of a config dataclass instance (its value is the default)."""
     out = []
+    choices = literal_choices(type(instance))
     for f in fields(instance):
         default = _ros_default(getattr(instance, f.name), f.type)
         if default is not None:
@@ -169,7 +200,7 @@ def _group_params(prefix: str, instance: Any, descriptions: dict[str, str]) -> l
             none_note = f" ({_stand_in(f.type)!r} = None)" if optional else ""
             generic = f"{type(instance).__name__}.{f.name} (see its comment in fflogo_core)"
             text = descriptions.get(f.name, generic) + none_note
-            out.append(Param(f"{prefix}.{f.name}", default, text))
+            out.append(Param(f"{prefix}.{f.name}", default, text, choices.get(f.name, ())))
     return out
 
 
@@ -178,6 +209,55 @@ def all_params() -> list[Param]:
     loc = LocalizerConfig()
     return [*NODE_PARAMS, *_group_params("localizer", loc, LOCALIZER_PARAMS),
             *_group_params("registration", loc.registration, REGISTRATION_PARAMS)]
+
+
+def _kind(value: Any) -> str:
+    """A value's kind in the words of the error messages."""
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}.get(type(value), "a list")
+
+
+def _number(value: Any) -> bool:
+    """An int or float, not a bool."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def check_value(p: Param, value: Any) -> Any:
+    """The value of parameter p in its declared type (int given for a float -> float); ParamError naming p, the
+    value and what is allowed otherwise (a bool for a number, a list for a scalar, an unknown choice)."""
+    want, got = p.default, f"{value!r} ({_kind(value)})"
+    if isinstance(want, bool):
+        if not isinstance(value, bool):
+            raise ParamError(f"parameter {p.name!r} must be true or false, got {got}")
+    elif isinstance(want, int):
+        if not (isinstance(value, int) and not isinstance(value, bool)):
+            raise ParamError(f"parameter {p.name!r} must be an integer, got {got}")
+    elif isinstance(want, float):
+        if not _number(value) or not math.isfinite(value):
+            raise ParamError(f"parameter {p.name!r} must be a finite number, got {got}")
+        value = float(value)
+    elif isinstance(want, str):
+        if not isinstance(value, str):
+            raise ParamError(f"parameter {p.name!r} must be a string, got {got}")
+        if p.choices and value not in p.choices:
+            raise ParamError(f"parameter {p.name!r} must be one of {list(p.choices)}, got {value!r}")
+    elif isinstance(want, list):
+        if not isinstance(value, (list, tuple)) or len(value) != len(want) or not all(_number(v) for v in value):
+            raise ParamError(f"parameter {p.name!r} must be a list of {len(want)} numbers, got {got}")
+        value = [float(v) for v in value]
+    return value
+
+
+def unknown_names(given: list[str], declared: list[str]) -> str | None:
+    """One line naming the given parameters that are not declared (with the closest declared name), or None."""
+    unknown = sorted(set(given) - set(declared))
+    if not unknown:
+        return None
+    parts = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
+        parts.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    return (f"unknown parameter{'s' if len(parts) > 1 else ''} {', '.join(parts)} for node {NODE_NAME!r}; "
+            f"`ros2 param list` on a running node, or config/localizer.yaml, lists the known ones")
 
 
 @dataclass
@@ -237,6 +317,30 @@ def _from_ros(name: str, value: Any, defaults: Any) -> Any:
     return value
 
 
+def params_files(args: list[str]) -> list[str]:
+    """The paths given with --params-file in a command line's ROS arguments."""
+    return [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--params-file"]
+
+
+def check_params_files(args: list[str]) -> None:
+    """ParamError with one line when a --params-file is missing, unreadable, not YAML or not a mapping (rclpy.init
+    would fail on it with a traceback)."""
+    for path in params_files(args):
+        try:
+            with open(path, encoding="utf-8") as fh:
+                data = yaml.safe_load(fh)
+        except OSError as exc:
+            raise ParamError(f"params file {path!r}: {exc.strerror or exc}") from exc
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+            raise ParamError(f"params file {path!r}: YAML syntax error{where}: "
+                             f"{getattr(exc, 'problem', None) or exc}") from exc
+        if not isinstance(data, dict):
+            raise ParamError(f"params file {path!r}: expected a mapping of node names to "
+                             f"{{ros__parameters: ...}}, got {type(data).__name__}")
+
+
 # Values config/localizer.yaml sets beyond the declared defaults: the bundled demo drive (bags/demo) and its robot.
 YAML_VALUES: dict[str, Any] = {
     "map_path": "bags/demo/map.pcd",
@@ -288,3 +392,4 @@ def render_yaml() -> str:
 
 if __name__ == "__main__":
     print(render_yaml(), end="")
+

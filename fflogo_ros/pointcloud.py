@@ -30,8 +30,12 @@ TRUNCATED = "truncated"
 EMPTY = "empty"
 NO_VALID_POINTS = "no_valid_points"
 UNKNOWN_FRAME = "unknown_frame"
+# header stamp checks of the node (fflogo_ros.stamps)
+BAD_STAMP = "bad_stamp"
+FUTURE_STAMP = "future_stamp"
+OUT_OF_ORDER = "out_of_order"
 CATEGORIES = (MISSING_XYZ, UNSUPPORTED_DATATYPE, POINT_STEP_TOO_SMALL, BAD_ROW_STEP, TRUNCATED, EMPTY,
-              NO_VALID_POINTS, UNKNOWN_FRAME)
+              NO_VALID_POINTS, UNKNOWN_FRAME, BAD_STAMP, FUTURE_STAMP, OUT_OF_ORDER)
 
 
 class MalformedCloud(ValueError):

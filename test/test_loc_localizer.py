@@ -181,9 +181,9 @@ def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_fac
     rng = np.random.default_rng(21)
     first = next(i for i, (stamp, T) in enumerate(poses[:3]) if loc.process(scene.frame(T, rng), stamp).accepted)
     later = poses[first + 1:]
-    frames = [(scene.frame(T, rng), stamp) for stamp, T in later]
+    frames = [(scene.frame(T, rng), stamp, None) for stamp, T in later]
     blind = rng.uniform((-1.0, -0.8, 0.4), (1.0, 0.8, 0.6), size=(3000, 3))  # a blinded camera: rejected
-    out = loc.catch_up(frames[:4] + [(blind, later[4][0])] + frames[5:])
+    out = loc.catch_up(frames[:4] + [(blind, later[4][0], None)] + frames[5:])
     assert len(out) == 4 and all(e.accepted and e.mode == "tracking" for e in out)
     assert all(registration_errors(e.pose, T)[1] < 0.05 for e, (_, T) in zip(out, later))
     assert loc.catch_up(frames[:2]) == []  # older than the last pose

@@ -8,7 +8,7 @@ from fflogo_core.geometry import xyz_rpy_to_matrix
 from fflogo_core.localization.config import LocalizerConfig
 from fflogo_core.localization.covariance import point_to_plane_covariance
 from fflogo_core.localization.gating import GateThresholds, gate, pose_jump
-from fflogo_core.localization.motion import ConstantVelocityModel
+from fflogo_core.localization.motion import MotionModel
 
 
 def _plane_samples(rng: np.random.Generator, n: int, origin, u, v, normal, extent) -> tuple[np.ndarray, np.ndarray]:
@@ -65,7 +65,7 @@ def test_covariance_scales_with_residual_variance() -> None:
 
 
 def test_constant_velocity_prediction() -> None:
-    model = ConstantVelocityModel(max_dt=1.0)
+    model = MotionModel(max_dt=1.0)
     assert model.predict(0.0) is None
     T0 = xyz_rpy_to_matrix((1.0, 2.0, 0.0), (0.0, 0.0, 0.3))
     step = xyz_rpy_to_matrix((0.1, 0.0, 0.0), (0.0, 0.0, np.radians(2.0)))  # body frame: 1 m/s, 20 deg/s
@@ -81,7 +81,7 @@ def test_constant_velocity_prediction() -> None:
 
 
 def test_constant_velocity_stale_gap_predicts_no_motion() -> None:
-    model = ConstantVelocityModel(max_dt=0.5)
+    model = MotionModel(max_dt=0.5)
     T0 = np.eye(4)
     T1 = xyz_rpy_to_matrix((0.1, 0.0, 0.0), (0.0, 0.0, 0.0))
     model.update(T0, 0.0)
@@ -91,6 +91,23 @@ def test_constant_velocity_stale_gap_predicts_no_motion() -> None:
     assert np.allclose(model.predict(3.1), T1)
     model.reset()
     assert model.predict(3.2) is None
+
+
+def test_odometry_delta_prediction_and_fallback() -> None:
+    """With odometry at the last pose and at the new stamp, the prediction is the last pose moved by the odometry
+    delta (even against the velocity and beyond max_dt); without odometry at either end, constant velocity."""
+    model = MotionModel(max_dt=0.5)
+    T_odom_map = xyz_rpy_to_matrix((5.0, -3.0, 0.0), (0.0, 0.0, 1.0))  # odom drifted far from map: irrelevant
+    T0 = xyz_rpy_to_matrix((1.0, 2.0, 0.0), (0.0, 0.0, 0.3))
+    fwd = xyz_rpy_to_matrix((0.1, 0.0, 0.0), (0.0, 0.0, 0.0))
+    model.update(T0, 0.0, T_odom_map @ T0)
+    model.update(T0 @ fwd, 0.1, T_odom_map @ T0 @ fwd)
+    turn = xyz_rpy_to_matrix((0.0, 0.05, 0.0), (0.0, 0.0, np.radians(10.0)))  # odometry says: it turned left
+    pred = model.predict(2.0, T_odom_map @ T0 @ fwd @ turn)
+    assert np.allclose(pred, T0 @ fwd @ turn, atol=1e-9)
+    assert np.allclose(model.predict(0.2), T0 @ fwd @ fwd, atol=1e-9)  # no odometry now: constant velocity
+    model.update(T0 @ fwd @ fwd, 0.2)  # a pose without odometry: the next odometry delta has no start
+    assert np.allclose(model.predict(0.3, T_odom_map @ T0 @ turn), T0 @ fwd @ fwd @ fwd, atol=1e-9)
 
 
 @pytest.fixture()

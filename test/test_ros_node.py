@@ -127,7 +127,7 @@ def test_survives_malformed_stream(running: tuple[node_mod.LocalizerNode, Probe]
             probe.cloud_pub.publish(msg)
     assert wait(lambda: probe.diag.get("failure") == "malformed input")
     d = probe.diag
-    assert set(KINDS) == set(pc.CATEGORIES)
+    assert set(KINDS) | {pc.OUT_OF_ORDER} == set(pc.CATEGORIES)
     for category in clouds:
         assert f"{category}=" in d["malformed_categories"], (category, d["malformed_categories"])
     assert d["frames_processed"] == "0" and int(d["frames_received"]) >= len(clouds)
@@ -164,6 +164,49 @@ def test_initialpose_checked_and_z_fitted(running: tuple[node_mod.LocalizerNode,
     T = loc.last_initial_pose
     assert T[0, 3] == 5.0 and T[1, 3] == 4.0
     assert abs(T[2, 3] - (FLOOR_Z + 0.1)) < 0.02
+
+
+def _stamped(sec: int, nanosec: int = 0) -> PointCloud2:
+    """A valid cloud with a raw header stamp."""
+    msg = _cloud()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    return msg
+
+
+def test_header_stamps_checked(running: tuple[node_mod.LocalizerNode, Probe]) -> None:
+    """Zero, negative, non-normalised and far-future stamps, duplicates and small steps back are dropped by category;
+    a jump back of more than stamps.reset_after restarts the localization and the frame is processed."""
+    loc, probe = running
+
+    def counted(key: str, n: int) -> bool:
+        return wait(lambda: int(probe.diag.get(key, -1)) >= n)
+
+    processed = int(probe.diag["frames_processed"])
+    probe.cloud_pub.publish(_stamped(1000))
+    assert counted("frames_processed", processed + 1), probe.diag
+    now = int(time.time())
+    for msg in (_stamped(999, 500_000_000), _stamped(1000), _stamped(0), _stamped(-5), _stamped(7, 4_000_000_000),
+                _stamped(now + 3600)):
+        probe.cloud_pub.publish(msg)
+        time.sleep(0.05)
+    assert wait(lambda: all(f"{k}=" in probe.diag.get("malformed_categories", "")
+                            for k in ("out_of_order", "bad_stamp", "future_stamp"))), probe.diag
+    cats = dict(kv.split("=") for kv in probe.diag["malformed_categories"].split(","))
+    assert int(cats["out_of_order"]) >= 2 and int(cats["bad_stamp"]) >= 3, cats
+    assert int(probe.diag["frames_processed"]) == processed + 1
+    probe.cloud_pub.publish(_stamped(100))  # 900 s back: a restarted source
+    assert counted("frames_processed", processed + 2) and probe.diag["stamp_resets"] == "1", probe.diag
+    probe.cloud_pub.publish(_stamped(now - 10))  # a jump forward is time passing: processed
+    assert counted("frames_processed", processed + 3), probe.diag
+
+
+def test_relocalize_burst_all_answered(running: tuple[node_mod.LocalizerNode, Probe]) -> None:
+    """50 relocalize calls at once: every caller gets its answer."""
+    _loc, probe = running
+    assert probe.relocalize.wait_for_service(timeout_sec=5.0)
+    futures = [probe.relocalize.call_async(Trigger.Request()) for _ in range(50)]
+    assert wait(lambda: all(f.done() for f in futures), timeout=20.0), sum(f.done() for f in futures)
+    assert all(f.result().success for f in futures)
 
 
 def test_missing_map_exits_nonzero(tmp_path: Path) -> None:

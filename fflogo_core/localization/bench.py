@@ -21,7 +21,7 @@ from ..geometry import finite_points, pose_to_matrix, registration_errors, trans
 from ..io import read_cloud
 from .config import LocalizerConfig
 from .localizer import Estimate, Localizer
-from .motion import ConstantVelocityModel
+from .motion import MotionModel
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +86,7 @@ def run_gicp(drive: Drive, T_first: np.ndarray, config: LocalizerConfig, start: 
     import small_gicp  # noqa: PLC0415 - optional peer
 
     target, tree = small_gicp.preprocess_points(drive.map_points, downsampling_resolution=config.map_voxel, num_neighbors=10)
-    motion = ConstantVelocityModel(config.max_prediction_dt)
+    motion = MotionModel(config.max_prediction_dt)
     motion.update(T_first, drive.frames[start - 1][0])
     out = []
     for i in range(start, len(drive.frames)):

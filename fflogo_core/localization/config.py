@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..config import RegistrationConfig, reject_unknown_keys
+from ..config import RegistrationConfig, check_choices, reject_unknown_keys
 
 TrackingRefiner = Literal["ff_logo", "icp", "logo"]
 GlobalMethod = Literal["ff_logo", "planar"]
@@ -171,7 +171,8 @@ class LocalizerConfig:
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
     def __post_init__(self) -> None:
-        """Normalise the extrinsic to a float 4x4 array and validate it."""
+        """Normalise the extrinsic to a float 4x4 array, validate it and the choice fields."""
+        check_choices(self)
         T = np.asarray(self.T_base_sensor, dtype=np.float64)
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise ValueError(f"T_base_sensor must be a finite 4x4 matrix, got shape {T.shape}")

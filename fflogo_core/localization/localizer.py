@@ -32,7 +32,7 @@ from .gating import GateThresholds, gate
 from .logo_tracking import logo_track
 from .globalloc import GlobalLocalizer
 from .map import LocalizationMap
-from .motion import ConstantVelocityModel
+from .motion import MotionModel
 
 log = logging.getLogger(__name__)
 
@@ -104,7 +104,7 @@ class Localizer:
                                    c.ff_correspondences, c.ff_tracking_seeds, c.registration.seed)
         self.global_localizer = GlobalLocalizer(self.map, c, self.register_fn, self.engine)
         self.global_localizer.prepare()
-        self.motion = ConstantVelocityModel(c.max_prediction_dt)
+        self.motion = MotionModel(c.max_prediction_dt)
         self._lock = threading.Lock()
         self._initial_pose: np.ndarray | None = None
         self._localized_once = False
@@ -115,6 +115,7 @@ class Localizer:
         self._recent_fitness: deque[float] = deque(maxlen=10)
         self._last_covariance = UNKNOWN_COVARIANCE.copy()
         self._ff_memo: tuple[FramePoints | None, Described | None] = (None, None)  # the last frame's FF descriptors
+        self._odom: np.ndarray | None = None  # T_odom_base at the frame being processed, when odometry gave it
 
     # --- external commands ---------------------------------------------------------------------------------------
     def set_initial_pose(self, T_map_base: np.ndarray) -> None:
@@ -143,26 +144,29 @@ class Localizer:
         return "lost" if self._lost else "tracking"
 
     # --- per frame -------------------------------------------------------------------------------------------------
-    def process(self, points: np.ndarray, stamp: float) -> Estimate:
-        """Localize one frame of sensor-frame points (N,3) taken at stamp (s)."""
+    def process(self, points: np.ndarray, stamp: float, odom: np.ndarray | None = None) -> Estimate:
+        """Localize one frame of sensor-frame points (N,3) taken at stamp (s); odom is the wheel odometry's
+        T_odom_base at that stamp when known (the motion prior then follows its delta, see MotionModel)."""
         with self._lock:
             t0 = time.perf_counter()
+            self._odom = None if odom is None else np.asarray(odom, dtype=np.float64)
             est = self._process(points, float(stamp))
             est.latency = time.perf_counter() - t0
             log.debug("frame %.3f: %s/%s fit %.3f rmse %.4f %.1f ms %s", stamp, est.status, est.mode, est.fitness,
                       est.inlier_rmse, 1e3 * est.latency, est.reason)
             return est
 
-    def catch_up(self, frames: list[tuple[np.ndarray, float]]) -> list[Estimate]:
+    def catch_up(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> list[Estimate]:
         """Track quickly through frames that arrived while a global search ran (oldest first; point-to-plane ICP from
         the prediction, the tracking gate, no FF and no fallback), so that the next frame is tracked from a fresh
         pose, not one seconds old. Stops at the first frame the gate rejects; returns the estimates made."""
         c = self.cfg
         out: list[Estimate] = []
         with self._lock:
-            for points, stamp in frames:
+            for points, stamp, odom in frames:
                 t0 = time.perf_counter()
-                prediction = self.motion.predict(stamp)
+                self._odom = odom
+                prediction = self.motion.predict(stamp, odom)
                 if self._lost or prediction is None or (self._last_stamp is not None and stamp <= self._last_stamp):
                     break
                 frame = self._frame(self._valid(points))
@@ -188,7 +192,7 @@ class Localizer:
         frame = self._frame(sensor)
         n_track = len(frame.points)
         timings["preprocess"] = time.perf_counter() - t
-        prediction = self.motion.predict(stamp)
+        prediction = self.motion.predict(stamp, self._odom)
         if n_track < c.min_frame_points:
             return self._reject(stamp, prediction, "global" if prediction is None else "tracking",
                                 f"weak overlap: {n_track} frame points < {c.min_frame_points}", n_track, timings)
@@ -371,7 +375,7 @@ class Localizer:
         self._localized_once = True
         self._rejections = 0
         self._recent_fitness.append(al.fitness)
-        self.motion.update(al.pose, stamp)
+        self.motion.update(al.pose, stamp, self._odom)
         self._last_pose = al.pose.copy()
         self._last_stamp = stamp
         self._last_covariance = al.covariance

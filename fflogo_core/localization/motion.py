@@ -1,4 +1,5 @@
-"""Constant-velocity motion model: body-frame twist (SE(3) log) between the last two accepted poses, extrapolated."""
+"""Motion prior: the wheel-odometry delta since the last accepted pose when odometry is given, else constant velocity
+(body-frame twist, SE(3) log, between the last two accepted poses, extrapolated)."""
 from __future__ import annotations
 
 import numpy as np
@@ -33,8 +34,9 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     return make_transform(Rotation.from_rotvec(w).as_matrix(), _left_jacobian(w) @ v)
 
 
-class ConstantVelocityModel:
-    """Predicts T_map_base at a new stamp from the last accepted pose and the last body-frame velocity."""
+class MotionModel:
+    """Predicts T_map_base at a new stamp from the last accepted pose: moved by the odometry delta (T_odom_base at
+    that pose -> at the new stamp) when both odometry poses are known, else by the last body-frame velocity."""
 
     def __init__(self, max_dt: float = 1.0) -> None:
         """max_dt: gaps longer than this predict no motion (a stale velocity is worse than none)."""
@@ -45,10 +47,12 @@ class ConstantVelocityModel:
         """Forget pose and velocity."""
         self.pose: np.ndarray | None = None
         self.stamp: float | None = None
+        self.odom: np.ndarray | None = None  # T_odom_base at the last accepted pose, when odometry gave one
         self.twist = np.zeros(6)  # (v_xyz, w_rotvec) per second, in the body frame
 
-    def update(self, pose: np.ndarray, stamp: float) -> None:
-        """Record an accepted pose; the velocity is the body-frame increment from the previous one over dt."""
+    def update(self, pose: np.ndarray, stamp: float, odom: np.ndarray | None = None) -> None:
+        """Record an accepted pose (and the odometry pose at its stamp, if any); the velocity is the body-frame
+        increment from the previous pose over dt."""
         if self.pose is not None and self.stamp is not None:
             dt = stamp - self.stamp
             if 0.0 < dt <= self.max_dt:
@@ -57,11 +61,15 @@ class ConstantVelocityModel:
                 self.twist = np.zeros(6)
         self.pose = np.array(pose, dtype=np.float64)
         self.stamp = float(stamp)
+        self.odom = None if odom is None else np.array(odom, dtype=np.float64)
 
-    def predict(self, stamp: float) -> np.ndarray | None:
-        """Pose at stamp under constant body-frame velocity; None before the first pose."""
+    def predict(self, stamp: float, odom: np.ndarray | None = None) -> np.ndarray | None:
+        """Pose at stamp: the odometry delta applied when odom (T_odom_base at stamp) and the odometry pose of the
+        last accepted pose are both known, else constant body-frame velocity; None before the first pose."""
         if self.pose is None or self.stamp is None:
             return None
+        if odom is not None and self.odom is not None:
+            return self.pose @ invert(self.odom) @ np.asarray(odom, dtype=np.float64)
         dt = stamp - self.stamp
         if not 0.0 < dt <= self.max_dt:
             return self.pose.copy()
