@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "localizer = fflogo_ros.node:main",
+            "localizer_lifecycle = fflogo_ros.lifecycle:main",
             "fflogo = fflogo_core.cli:main",
         ],
     },

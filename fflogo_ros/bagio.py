@@ -9,14 +9,16 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from .convert import pose_msg_to_matrix, stamp_to_ns
+from .convert import pose_msg_to_matrix, stamp_to_ns, stamp_to_sec
 
 CLOUD_TOPIC = "/stereo/points"
 GT_TOPIC = "/ground_truth/pose"
+ODOM_TOPIC, TF_TOPIC = "/odom", "/tf"  # wheel odometry of drives simulated with --odometry
 MAP_NAMES = ("map.pcd", "map.ply")
 
 
@@ -85,6 +87,29 @@ def iter_raw(bag: Path, topic: str) -> Iterator[tuple[int, bytes]]:
     with Reader(bag) as reader:
         for _conn, t, raw in reader.messages(connections=_connections(reader, topic)):
             yield int(t), bytes(raw)
+
+
+def topics_in(bag: Path) -> set[str]:
+    """The topics the bag holds."""
+    with Reader(bag) as reader:
+        return {c.topic for c in reader.connections}
+
+
+def iter_topics(bag: Path, topics: list[str]) -> Iterator[tuple[int, str, bytes]]:
+    """(bag time ns, topic, raw CDR bytes) of each message on any of topics, in bag order."""
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, t, raw in reader.messages(connections=conns):
+            yield int(t), conn.topic, bytes(raw)
+
+
+def read_odometry(bag: Path, topic: str = ODOM_TOPIC) -> list[tuple[float, np.ndarray]]:
+    """(stamp s, T_odom_base) of each nav_msgs/Odometry on topic, in bag order."""
+    out = []
+    for _t, raw in iter_raw(bag, topic):
+        msg = deserialize_message(raw, Odometry)
+        out.append((stamp_to_sec(msg.header.stamp), pose_msg_to_matrix(msg.pose.pose)))
+    return out
 
 
 def read_ground_truth(bag: Path, topic: str = GT_TOPIC) -> dict[int, np.ndarray]:

@@ -41,7 +41,7 @@ from . import diagnostics as diag
 from . import tf as tf_out
 from .convert import covariance_to_msg, matrix_to_pose_msg, pose_msg_to_matrix, stamp_to_sec
 from .initial_pose import floor_height
-from .odometry import OdometryBuffer
+from fflogo_core.localization.odometry import OdometryBuffer
 from .params import NODE_NAME, ParamError, Settings, all_params, check_params_files, check_value, unknown_names
 from .pointcloud import UNKNOWN_FRAME, MalformedCloud, cloud_to_xyz, xyz_to_cloud
 from .stamps import CLOCK_RESET, check_stamp
@@ -139,19 +139,21 @@ class LocalizerRuntime:
 
     # --- set-up ----------------------------------------------------------------------------------------------------
     def _declare(self) -> Settings:
-        """Declare every parameter with its description; ParamError for a value of the wrong type or choice and for
-        parameters given for this node that it does not declare (typos)."""
-        values: dict[str, Any] = {}
+        """Declare every parameter with its description and return their values (see _read_settings); ParamError
+        also for parameters given for this node that it does not declare (typos)."""
         params = all_params()
         for p in params:
-            # typed here, not by rclpy (whose errors name no allowed values): any type is accepted, then checked
-            desc = ParameterDescriptor(description=p.description, dynamic_typing=True)
-            values[p.name] = check_value(p, self.declare_parameter(p.name, p.default, desc).value)
+            # typed by check_value, not by rclpy (whose errors name no allowed values): any type is accepted here
+            self.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description, dynamic_typing=True))
         overrides = getattr(self, "_parameter_overrides", {})  # rclpy: the values given for this node
         line = unknown_names(list(overrides), [p.name for p in params] + list(self._parameters))
         if line:
             raise ParamError(line)
-        return Settings(values)
+        return self._read_settings()
+
+    def _read_settings(self) -> Settings:
+        """The current parameter values, each checked (ParamError for a wrong type or choice)."""
+        return Settings({p.name: check_value(p, self.get_parameter(p.name).value) for p in all_params()})
 
     def _make_publisher(self, msg_type: Any, topic: str, qos: Any) -> Any:
         """A publisher (the lifecycle node makes lifecycle publishers)."""
@@ -239,14 +241,21 @@ class LocalizerRuntime:
 
     def _cleanup(self) -> None:
         """Stop the worker (the current frame finishes first) and release the publishers, localizer and map."""
-        self._running = False
-        self._slot.close()
-        self._worker.join(timeout=30.0)
+        self.close()
         for pub in (self.pose_pub, self.pose_cov_pub, self.diag_pub, self.map_pub, self.tf_pub):
             if pub is not None:
                 self._destroy_publisher(pub)
         self.localizer = None
         self.map_points = None
+
+    def close(self) -> None:
+        """Stop the worker thread (the current frame finishes first); nothing to do before _configure."""
+        if getattr(self, "_worker", None) is None:
+            return
+        self._running = False
+        self._slot.close()
+        self._worker.join(timeout=30.0)
+        self._worker = None
 
     def _destroy_publisher(self, pub: Any) -> None:
         """Destroy a publisher made by _make_publisher."""
@@ -517,12 +526,6 @@ class LocalizerNode(LocalizerRuntime, Node):
         self.settings = self._declare()
         self._configure()
         self._activate()
-
-    def close(self) -> None:
-        """Stop the worker thread (the current frame finishes first)."""
-        self._running = False
-        self._slot.close()
-        self._worker.join(timeout=30.0)
 
 
 def run(make_node: Any, argv: list[str] | None = None, activate: Any = None) -> int:

@@ -24,6 +24,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from scipy.spatial.transform import Rotation
@@ -31,12 +32,12 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Header
 
 from fflogo_core.io import read_cloud
 
 from . import bagio, scoring
-from .convert import pose_msg_to_matrix, stamp_to_ns
+from . import tf as tf_io
+from .convert import pose_msg_to_matrix, stamp_to_ns, stamp_to_sec
 from .diagnostics import values_of
 from .node import RELIABILITY, choose_reliability, latched_qos
 
@@ -64,6 +65,7 @@ class ReplayOptions:
     # unanswered is counted ('unanswered' in the summary) and the replay goes on. Realtime: the final idle wait.
     frame_timeout: float = 60.0
     publish_reliability: str = "reliable"  # QoS of the replayed clouds: 'reliable' (camera drivers' default) or 'best_effort'
+    odometry: bool = True  # also publish the bag's wheel odometry (/odom, odom -> base_link on /tf) when it has some
     env: dict[str, str] = field(default_factory=dict)  # extra environment of the node process
 
 
@@ -81,10 +83,14 @@ class ReplayResult:
 class Recorder(Node):
     """Publishes the bag's clouds; records the node's poses and per-frame diagnostics."""
 
-    def __init__(self, context: rclpy.Context, topics: dict[str, str], reliability: str = "reliable") -> None:
-        """Create the cloud publisher (keep last 5, given reliability) and the pose / diagnostics / map subscribers."""
+    def __init__(self, context: rclpy.Context, topics: dict[str, str], reliability: str = "reliable",
+                 odometry: bool = False, map_frame: str = "map") -> None:
+        """Create the cloud publisher (keep last 5, given reliability), the odometry publishers when asked, the pose /
+        diagnostics / map subscribers, and a TF listener for the transforms the node publishes from map_frame."""
         super().__init__("fflogo_replay", context=context)
         self.cond = threading.Condition()
+        self.map_frame = map_frame
+        self.transforms: list[tuple[float, str, np.ndarray]] = []  # (stamp s, child, T_map_child) the node published
         self.poses: dict[int, np.ndarray] = {}
         self.diags: dict[int, dict[str, str]] = {}
         self.latest: dict[str, str] = {}
@@ -95,6 +101,18 @@ class Recorder(Node):
         self.create_subscription(PoseStamped, topics["pose"], self._on_pose, deep)
         self.create_subscription(DiagnosticArray, topics["diagnostics"], self._on_diag, deep)
         self.create_subscription(PointCloud2, topics["map"], self._on_map, latched_qos())
+        self.odom_pub = self.create_publisher(Odometry, topics["odom"], 100) if odometry else None
+        self.tf_pub = None
+        if tf_io.available():
+            self.create_subscription(tf_io.TFMessage, topics["tf"], self._on_tf, tf_io.TF_QOS)
+            self.tf_pub = self.create_publisher(tf_io.TFMessage, topics["tf"], tf_io.TF_QOS) if odometry else None
+
+    def _on_tf(self, msg: Any) -> None:
+        """Keep the transforms from map_frame (the localizer's), by stamp."""
+        with self.cond:
+            for t in msg.transforms:
+                if t.header.frame_id == self.map_frame:
+                    self.transforms.append((stamp_to_sec(t.header.stamp), t.child_frame_id, tf_io.transform_to_matrix(t)))
 
     def _on_pose(self, msg: PoseStamped) -> None:
         """Keep the pose by its header stamp."""
@@ -142,17 +160,27 @@ def _params_file(opts: ReplayOptions) -> Path:
     return Path(get_package_share_directory("fflogo_ros")) / "config" / "localizer.yaml"
 
 
-def _param_group(params: Path, group: str) -> dict[str, Any]:
-    """The `group.*` parameters the params file sets, nested (`group: {k: v}`) or flat (`group.k: v`)."""
+def _node_values(params: Path) -> dict[str, Any]:
+    """The node's ros__parameters in the params file (its own section, else /**)."""
     import yaml  # noqa: PLC0415
 
     from .params import NODE_NAME  # noqa: PLC0415
 
     data = yaml.safe_load(params.read_text()) or {}
-    values = (data.get(NODE_NAME) or data.get("/**") or {}).get("ros__parameters", {})
+    return (data.get(NODE_NAME) or data.get("/**") or {}).get("ros__parameters", {})
+
+
+def _param_group(params: Path, group: str) -> dict[str, Any]:
+    """The `group.*` parameters the params file sets, nested (`group: {k: v}`) or flat (`group.k: v`)."""
+    values = _node_values(params)
     out = dict(values.get(group, {}))
     out.update({k.split(".", 1)[1]: v for k, v in values.items() if k.startswith(group + ".")})
     return out
+
+
+def _param_value(params: Path, name: str, default: Any) -> Any:
+    """A top-level parameter's value in the params file, else default."""
+    return _node_values(params).get(name, default)
 
 
 def _load_topics(params: Path) -> dict[str, str]:
@@ -206,25 +234,29 @@ def _nearest(gt: dict[int, np.ndarray], stamps: np.ndarray, stamp: int, tol_ns: 
 
 def _publish_frames(opts: ReplayOptions, drive: bagio.Drive, rec: Recorder, alive: Any = lambda: True) -> list[int]:
     """Publish the bag's clouds with their timing (or lockstep: each waits for its answer, at most frame_timeout,
-    and not at all once alive() is False); return their header stamps in order."""
+    and not at all once alive() is False), and its odometry in between when the recorder has publishers for it;
+    return the clouds' header stamps in order."""
     stamps: list[int] = []
     t0_wall = t0_bag = None
-    for i, (t_bag, raw) in enumerate(bagio.iter_raw(drive.bag, bagio.CLOUD_TOPIC)):
-        if opts.max_frames is not None and i >= opts.max_frames:
+    topics = [bagio.CLOUD_TOPIC] + ([bagio.ODOM_TOPIC] if rec.odom_pub else []) + ([bagio.TF_TOPIC] if rec.tf_pub else [])
+    for t_bag, topic, raw in bagio.iter_topics(drive.bag, topics):
+        if opts.max_frames is not None and len(stamps) >= opts.max_frames:
             break
-        header: Header = deserialize_message(raw, PointCloud2).header
-        stamp = stamp_to_ns(header.stamp)
         if opts.rate > 0:
             if t0_wall is None:
                 t0_wall, t0_bag = time.monotonic(), t_bag
             delay = t0_wall + (t_bag - t0_bag) * 1e-9 / opts.rate - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+        if topic != bagio.CLOUD_TOPIC:
+            (rec.odom_pub if topic == bagio.ODOM_TOPIC else rec.tf_pub).publish(raw)
+            continue
+        stamp = stamp_to_ns(deserialize_message(raw, PointCloud2).header.stamp)
         rec.cloud_pub.publish(raw)
         stamps.append(stamp)
         if opts.rate <= 0 and not rec.wait_for(lambda s=stamp: s in rec.diags or not alive(), opts.frame_timeout):
             log.warning("frame %d (stamp %d): no answer from the node within %.0f s; counted as unanswered",
-                        i, stamp, opts.frame_timeout)
+                        len(stamps) - 1, stamp, opts.frame_timeout)
     return stamps
 
 
@@ -313,7 +345,8 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
     log.info("replay %s (%d GT poses), domain %d: %s", drive.bag, len(gt), domain, " ".join(cmd))
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-    rec = Recorder(ctx, topics, opts.publish_reliability)
+    odometry = opts.odometry and bagio.ODOM_TOPIC in bagio.topics_in(drive.bag)
+    rec = Recorder(ctx, topics, opts.publish_reliability, odometry)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(rec)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -340,7 +373,12 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
     with rec.cond:
         rows = _rows(stamps, rec, gt)
         final = dict(rec.latest)
+        transforms = list(rec.transforms)
     summary = scoring.summarize(rows)
+    summary["odometry_published"] = odometry
+    dating = float(opts.overrides.get("transform_tolerance", _param_value(params, "transform_tolerance", 0.1)))
+    summary.update(scoring.tf_lookup_errors(transforms, bagio.read_odometry(drive.bag) if odometry else [], gt, stamps,
+                                            dating))
     summary.update({f"node_{k}": int(v) for k, v in final.items() if k.startswith("frames_")})
     if stamps and "node_frames_received" in summary:
         summary["received_pct"] = 100.0 * summary["node_frames_received"] / len(stamps)

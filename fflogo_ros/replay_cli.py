@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-bag-extrinsic", action="store_true", help="keep extrinsic.* from the params file")
     parser.add_argument("--frame-timeout", type=float, default=60.0,
                         help="lockstep: seconds to wait for the node's answer to a frame before counting it unanswered")
+    parser.add_argument("--no-odometry", action="store_true",
+                        help="do not publish the bag's wheel odometry (/odom, /tf), so the node runs without it")
     parser.add_argument("--publish-qos", choices=["reliable", "best_effort"], default="reliable",
                         help="reliability of the replayed clouds (camera drivers publish reliable by default)")
     parser.add_argument("--domain-id", type=int, default=None,
@@ -47,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
                          node_cmd=shlex.split(args.node_cmd) if args.node_cmd else None, overrides=overrides,
                          use_bag_map=not args.no_bag_map, use_bag_extrinsic=not args.no_bag_extrinsic,
                          domain_id=args.domain_id, frame_timeout=args.frame_timeout,
-                         publish_reliability=args.publish_qos)
+                         publish_reliability=args.publish_qos, odometry=not args.no_odometry)
     result = run_replay(opts)
     print(format_summary(result.summary))
     for name, path in result.files.items():

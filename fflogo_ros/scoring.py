@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from fflogo_core.geometry import matrix_to_pose, registration_errors
+from fflogo_core.localization.odometry import OdometryBuffer
 
 # A published pose farther than this from ground truth counts as a gross error (the issue's 0.3 m bound).
 GROSS_ERROR_M = 0.3
@@ -148,3 +149,38 @@ def plot_trajectory(path: Path, rows: list[FrameRow], map_xy: np.ndarray | None 
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def tf_lookup_errors(tf_out: list[tuple[float, str, np.ndarray]], odometry: list[tuple[float, np.ndarray]],
+                     gt: dict[int, np.ndarray], stamps: list[int], future_dating: float = 0.0,
+                     base_frame: str = "base_link") -> dict[str, object]:
+    """A TF listener's view of the localizer: map -> base_link looked up at each frame stamp through the transforms
+    the node published (tf_out: stamp, child frame, T_map_child), chained with the odometry's odom -> base_link at
+    that stamp when the child is not base_frame; errors against ground truth over the frames after the first
+    transform. `tf_*`: as tf2 looks up (interpolated between the two transforms around the stamp, no extrapolation;
+    with future-dated transforms this is the correction of an earlier frame, as with AMCL). `tf_own_*`: the
+    transform published for that very frame (stamped stamp + future_dating)."""
+    chain = "map->base_link" if all(child == base_frame for _, child, _ in tf_out) else "map->odom->base_link"
+    published, odom = OdometryBuffer(len(tf_out) + 2, tolerance=0.0), OdometryBuffer(len(odometry) + 2, tolerance=0.0)
+    own = {int(round((t - future_dating) * 1e6)): T for t, _child, T in tf_out}  # by frame stamp in microseconds
+    for t, _child, T in sorted(tf_out, key=lambda x: x[0]):
+        published.add(t, T)
+    for t, T in odometry:
+        odom.add(t, T)
+    first = min((t for t, _, _ in tf_out), default=None)
+    te, te_own, asked = [], [], 0
+    for s in stamps:
+        t = s * 1e-9
+        if first is None or t < first - future_dating or s not in gt:
+            continue
+        asked += 1
+        T_odom_base = np.eye(4) if chain == "map->base_link" else odom.at(t)
+        if T_odom_base is None:
+            continue
+        for out, T in ((te, published.at(t)), (te_own, own.get(int(round(t * 1e6))))):
+            if T is not None:
+                out.append(registration_errors(T @ T_odom_base, gt[s])[1])
+    return {"tf_chain": chain, "tf_transforms": len(tf_out), "tf_lookups": len(te),
+            "tf_lookup_pct": 100.0 * len(te) / asked if asked else 0.0, "tf_te_median_m": _pct(te, 50),
+            "tf_te_p95_m": _pct(te, 95), "tf_te_max_m": float(max(te)) if te else float("nan"),
+            "tf_own_te_median_m": _pct(te_own, 50), "tf_own_te_max_m": float(max(te_own)) if te_own else float("nan")}

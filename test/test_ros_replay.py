@@ -87,3 +87,34 @@ def test_replay_vga_drive_with_the_shipped_engine(tmp_path: Path) -> None:
     assert s["published"] == 15 and s["gross_errors"] == 0 and s["te_median_m"] < 0.02, s
     assert (root / "map.pcd.ffdesc.npz").is_file() and "cache built" in log
     assert "reliable subscription" in log
+
+
+ODOM_SEED = 2_000_720  # test drives: seeds 2_000_000.. (docs/ARCHITECTURE.md)
+
+
+@pytest.mark.slow
+def test_replay_with_odometry_tf_chain_matches_ground_truth(tmp_path: Path) -> None:
+    """A drive with simulated wheel odometry (/odom and odom -> base_link on /tf, drift and slip): the node predicts
+    from odometry and publishes map -> odom; the replay's TF listener (a second node) looks up map -> base_link
+    through map -> odom -> base_link at each frame stamp. The transform published for each frame gives the ground
+    truth within the pose error; the tf2-style lookup (the previous frame's correction, future-dated) is within a
+    few cm at the median. Without odometry the node publishes map -> base_link."""
+    from fflogo_core.sim.bag import BagConfig, write_drive
+    from fflogo_core.sim.odometry import OdometryConfig
+
+    root = tmp_path / "drive"
+    write_drive(root, ODOM_SEED, name="odo", cfg=BagConfig(duration=3.0, max_size=12.0, compress=False,
+                                                         odometry=OdometryConfig()))
+    assert {bagio.ODOM_TOPIC, bagio.TF_TOPIC} <= bagio.topics_in(root / "odo")
+    res = run_replay(ReplayOptions(bag=root / "odo", out=tmp_path / "out", rate=0.0, frame_timeout=60.0))
+    s = res.summary
+    assert res.node_returncode == 0, res.files["node_log"].read_text()[-2000:]
+    assert s["published"] >= 28 and s["gross_errors"] == 0, s
+    assert s["node_frames_odometry"] >= 28 and s["tf_chain"] == "map->odom->base_link", s
+    assert s["tf_lookup_pct"] >= 95 and s["tf_own_te_max_m"] <= s["te_max_m"] + 1e-3, s
+    assert s["tf_te_median_m"] < 0.03, s
+    res = run_replay(ReplayOptions(bag=root / "odo", out=tmp_path / "out2", rate=0.0, frame_timeout=60.0,
+                                   odometry=False, max_frames=8))
+    s = res.summary
+    assert s["tf_chain"] == "map->base_link" and s["node_frames_odometry"] == 0 and s["tf_lookups"] >= 6, s
+    assert s["tf_te_max_m"] < 0.3, s

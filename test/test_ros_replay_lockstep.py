@@ -26,6 +26,7 @@ class FakeNode:
         self.poses: dict[int, np.ndarray] = {}
         self.silent = silent
         self.cloud_pub = self
+        self.odom_pub = self.tf_pub = None  # the drive has no odometry
 
     def publish(self, raw: bytes) -> None:
         from rclpy.serialization import deserialize_message
@@ -41,12 +42,12 @@ class FakeNode:
 
 def _clouds(monkeypatch) -> None:
     """Make the replay read four empty clouds with STAMPS_NS instead of a bag."""
-    def iter_raw(_bag: Path, _topic: str):
+    def iter_topics(_bag: Path, _topics: list[str]):
         for ns in STAMPS_NS:
             msg = PointCloud2()
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
-            yield ns, serialize_message(msg)
-    monkeypatch.setattr(replay.bagio, "iter_raw", iter_raw)
+            yield ns, replay.bagio.CLOUD_TOPIC, serialize_message(msg)
+    monkeypatch.setattr(replay.bagio, "iter_topics", iter_topics)
 
 
 def test_lockstep_unanswered_frame_times_out_and_is_counted(monkeypatch, tmp_path: Path) -> None:

@@ -3,6 +3,8 @@
     python -m fflogo_core.localization.bench bags/demo/demo [more bags] [--variant NAME:key=value,...] [--gicp]
         [--frames N] [--json out.json]
 
+A variant's key `prior=odometry` predicts from the bag's wheel odometry (`fflogo simulate bag --odometry`).
+
 The bag folder's parent holds `map.pcd` and `<bag>.json` (extrinsic, kidnap frame), as `fflogo simulate bag` writes.
 """
 from __future__ import annotations
@@ -22,6 +24,7 @@ from ..io import read_cloud
 from .config import LocalizerConfig
 from .localizer import Estimate, Localizer
 from .motion import MotionModel
+from .odometry import OdometryBuffer
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +39,7 @@ class Drive:
     map_points: np.ndarray
     kidnap_frame: int | None = None
     meta: dict = field(default_factory=dict)
+    odometry: list[tuple[float, np.ndarray]] = field(default_factory=list)  # (stamp, T_odom_base) when recorded
 
 
 def pointcloud2_xyz(msg: object) -> np.ndarray:
@@ -58,7 +62,7 @@ def read_drive(bag: str | Path, max_frames: int | None = None) -> Drive:
     T_bs = np.asarray(meta.get("extrinsic", {}).get("T_base_camera", np.eye(4)), dtype=np.float64)
     topics = meta.get("topics", {"points": "/stereo/points", "pose": "/ground_truth/pose"})
     store = get_typestore(Stores.ROS2_JAZZY)
-    frames, truth = [], {}
+    frames, truth, odom = [], {}, []
     with Reader(bag) as reader:
         for conn, _, raw in reader.messages():
             msg = store.deserialize_cdr(raw, conn.msgtype)
@@ -69,16 +73,28 @@ def read_drive(bag: str | Path, max_frames: int | None = None) -> Drive:
             elif conn.topic == topics["pose"]:
                 p, q = msg.pose.position, msg.pose.orientation
                 truth[round(stamp, 6)] = pose_to_matrix(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
+            elif conn.topic == topics.get("odom"):
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                odom.append((stamp, pose_to_matrix(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))))
     frames.sort(key=lambda f: f[0])
     kidnap = (meta.get("kidnap") or {}).get("frame")
-    return Drive(frames, truth, T_bs, read_cloud(bag.parent / "map.pcd"), kidnap, meta)
+    return Drive(frames, truth, T_bs, read_cloud(bag.parent / "map.pcd"), kidnap, meta, sorted(odom, key=lambda o: o[0]))
 
 
-def run_localizer(drive: Drive, config: LocalizerConfig | None = None) -> list[Estimate]:
-    """Run the Localizer over every frame of the drive."""
+def run_localizer(drive: Drive, config: LocalizerConfig | None = None, odometry: bool = False) -> list[Estimate]:
+    """Run the Localizer over every frame of the drive; with odometry, each frame's T_odom_base (interpolated from
+    the drive's odometry) is the motion prior."""
     cfg = config or LocalizerConfig(T_base_sensor=drive.T_base_sensor)
-    loc = Localizer(drive.map_points, cfg)
-    return [loc.process(pts, stamp) for stamp, pts in drive.frames]
+    return process_frames(Localizer(drive.map_points, cfg), drive, odometry)
+
+
+def process_frames(loc: Localizer, drive: Drive, odometry: bool = False) -> list[Estimate]:
+    """Every frame of the drive through loc, with the drive's odometry (interpolated at each stamp) as the motion
+    prior when asked (and recorded), else constant velocity."""
+    buffer = OdometryBuffer(capacity=len(drive.odometry) + 2)
+    for stamp, T in drive.odometry if odometry else ():
+        buffer.add(stamp, T)
+    return [loc.process(pts, stamp, buffer.at(stamp)) for stamp, pts in drive.frames]
 
 
 def run_gicp(drive: Drive, T_first: np.ndarray, config: LocalizerConfig, start: int = 1) -> list[tuple[int, np.ndarray, float]]:
@@ -202,12 +218,15 @@ DEFAULT_VARIANTS = ("ff_logo:", "icp+planar:tracking_refiner=icp,fallback=planar
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
-    """'NAME:key=value,key=value' -> (NAME, {key: YAML value})."""
+    """'NAME:key=value,key=value' -> (NAME, {key: YAML value}); the key `prior` (odometry / velocity) is the motion
+    prior, every other key a LocalizerConfig field."""
     name, _, rest = text.partition(":")
     out = {}
     for item in filter(None, rest.split(",")):
         key, _, value = item.partition("=")
-        if key not in LocalizerConfig.__dataclass_fields__:
+        if key == "prior" and value not in ("odometry", "velocity"):
+            raise SystemExit(f"prior must be 'odometry' or 'velocity', got {value!r}")
+        if key != "prior" and key not in LocalizerConfig.__dataclass_fields__:
             raise SystemExit(f"unknown LocalizerConfig field {key!r}")
         out[key] = yaml.safe_load(value)
     return name, out
@@ -231,11 +250,16 @@ def main(argv: list[str] | None = None) -> int:
         drive = read_drive(bag, args.frames)
         runs, setup = {}, {}
         for name, over in variants:
+            over = dict(over)
+            odometry = over.pop("prior", "velocity") == "odometry"
+            if odometry and not drive.odometry:
+                raise SystemExit(f"{bag}: variant {name!r} asks for the odometry prior, the bag has no odometry "
+                                 "(fflogo simulate bag --odometry)")
             cfg = LocalizerConfig(T_base_sensor=drive.T_base_sensor, **over)
             t = time.perf_counter()
             loc = Localizer(drive.map_points, cfg)
             setup[name] = f"{time.perf_counter() - t:.1f} s (FF descriptors {loc.descriptor_seconds:.1f} s)"
-            runs[name] = evaluate(drive, [loc.process(pts, stamp) for stamp, pts in drive.frames])
+            runs[name] = evaluate(drive, process_frames(loc, drive, odometry))
         gicp = None
         first = next(iter(runs.values()))["first_localized_frame"]
         if args.gicp and first is not None:

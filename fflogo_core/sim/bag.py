@@ -15,14 +15,15 @@ from rosbags.typesys import Stores, get_typestore
 from ..geometry import matrix_to_pose
 from .lidar import MAPPING_LIDAR
 from .mapping import build_map, write_map
+from .odometry import OdometryConfig, simulate_odometry
 from .robot import CAMERA_EXTRINSIC, CAMERA_RPY, CAMERA_XYZ, DriveConfig, camera_pose, drive
 from .scenes import SceneConfig, generate_scene
 from .stereo import StereoConfig, StereoFrame, capture
 
 log = logging.getLogger(__name__)
 
-POINTS_TOPIC, POSE_TOPIC = "/stereo/points", "/ground_truth/pose"
-CAMERA_FRAME, MAP_FRAME, BASE_FRAME = "camera_optical", "map", "base_link"
+POINTS_TOPIC, POSE_TOPIC, ODOM_TOPIC, TF_TOPIC = "/stereo/points", "/ground_truth/pose", "/odom", "/tf"
+CAMERA_FRAME, MAP_FRAME, BASE_FRAME, ODOM_FRAME = "camera_optical", "map", "base_link", "odom"
 START_TIME = 1_767_225_600.0  # 2026-01-01T00:00:00Z: fixed so bags are reproducible
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -41,6 +42,7 @@ class BagConfig:
     map_spacing: float = 2.5
     map_ply: bool = False
     kidnap_at: float | None = None  # seconds into the drive at which the robot is carried elsewhere
+    odometry: OdometryConfig | None = None  # wheel odometry (/odom and odom -> base_link on /tf); None: none
     compress: bool = True
     start_time: float = START_TIME
 
@@ -78,12 +80,36 @@ def pointcloud2(frame: StereoFrame, t: float, frame_id: str = CAMERA_FRAME) -> o
 
 def pose_stamped(T_map_base: np.ndarray, t: float, frame_id: str = MAP_FRAME) -> object:
     """geometry_msgs/PoseStamped of the base in the map frame."""
+    return TYPESTORE.types["geometry_msgs/msg/PoseStamped"](header=_header(t, frame_id), pose=_pose_msg(T_map_base))
+
+
+def _pose_msg(T_parent_child: np.ndarray) -> object:
+    """geometry_msgs/Pose of a 4x4 transform."""
     T = TYPESTORE.types
-    p, q = matrix_to_pose(T_map_base)
-    pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+    p, q = matrix_to_pose(T_parent_child)
+    return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
                                        orientation=T["geometry_msgs/msg/Quaternion"](
                                            x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
-    return T["geometry_msgs/msg/PoseStamped"](header=_header(t, frame_id), pose=pose)
+
+
+def odometry_msgs(T_odom_base: np.ndarray, t: float) -> tuple[object, object]:
+    """nav_msgs/Odometry and the tf2_msgs/TFMessage with odom -> base_link of one odometry sample (twist left 0)."""
+    T = TYPESTORE.types
+    pose = _pose_msg(T_odom_base)
+    cov = np.diag([0.01, 0.01, 1e-4, 1e-4, 1e-4, 0.01]).reshape(-1)
+    odom = T["nav_msgs/msg/Odometry"](
+        header=_header(t, ODOM_FRAME), child_frame_id=BASE_FRAME,
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                                               angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)),
+            covariance=np.zeros(36)))
+    p, o = pose.position, pose.orientation
+    tf = T["geometry_msgs/msg/TransformStamped"](
+        header=_header(t, ODOM_FRAME), child_frame_id=BASE_FRAME,
+        transform=T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=p.x, y=p.y, z=p.z),
+                                                   rotation=o))
+    return odom, T["tf2_msgs/msg/TFMessage"](transforms=[tf])
 
 
 def plan_drive(seed: int, cfg: BagConfig) -> tuple[object, list[tuple[float, np.ndarray]], int | None]:
@@ -120,11 +146,26 @@ def write_drive(out_dir: str | Path, seed: int, name: str = "drive", cfg: BagCon
     if cfg.compress:
         writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 19]))
+    odom, odom_info = [], None
+    if cfg.odometry is not None:
+        jumps = () if kidnap_idx is None else (kidnap_idx,)
+        odom, odom_info = simulate_odometry(frames, np.random.default_rng(np.random.SeedSequence([int(seed), 23])),
+                                            cfg.odometry, jumps)
     valid_share = []
     with writer:
         c_pts = writer.add_connection(POINTS_TOPIC, "sensor_msgs/msg/PointCloud2", typestore=TYPESTORE)
         c_pose = writer.add_connection(POSE_TOPIC, "geometry_msgs/msg/PoseStamped", typestore=TYPESTORE)
+        if odom:
+            c_odom = writer.add_connection(ODOM_TOPIC, "nav_msgs/msg/Odometry", typestore=TYPESTORE)
+            c_tf = writer.add_connection(TF_TOPIC, "tf2_msgs/msg/TFMessage", typestore=TYPESTORE)
+        k = 0
         for t, T_map_base in frames:
+            while k < len(odom) and odom[k][0] <= t + 1e-9:  # odometry up to this frame, before it
+                o_msg, tf_msg = odometry_msgs(odom[k][1], odom[k][0])
+                o_ns = int(round(odom[k][0] * 1e9))
+                writer.write(c_odom, o_ns, TYPESTORE.serialize_cdr(o_msg, "nav_msgs/msg/Odometry"))
+                writer.write(c_tf, o_ns, TYPESTORE.serialize_cdr(tf_msg, "tf2_msgs/msg/TFMessage"))
+                k += 1
             frame = capture(scene, camera_pose(T_map_base), cfg.stereo, rng)
             valid_share.append(float(frame.valid.mean()))
             ns = int(round(t * 1e9))
@@ -139,8 +180,9 @@ def write_drive(out_dir: str | Path, seed: int, name: str = "drive", cfg: BagCon
         "seed": int(seed), "family": scene.family, "site_size_m": scene.bounds[1, :2].round(2).tolist(),
         "bag": name, "map": [p.name for p in map_paths], "map_points": int(len(map_pts)), "map_voxel": cfg.map_voxel,
         "frames": len(frames), "rate_hz": cfg.rate, "duration_s": cfg.duration, "start_time": cfg.start_time,
-        "topics": {"points": POINTS_TOPIC, "pose": POSE_TOPIC},
-        "frames_id": {"map": MAP_FRAME, "base": BASE_FRAME, "camera": CAMERA_FRAME},
+        "topics": {"points": POINTS_TOPIC, "pose": POSE_TOPIC, **({"odom": ODOM_TOPIC, "tf": TF_TOPIC} if odom else {})},
+        "frames_id": {"map": MAP_FRAME, "base": BASE_FRAME, "camera": CAMERA_FRAME, "odom": ODOM_FRAME},
+        "odometry": None if odom_info is None else {**asdict(cfg.odometry), **odom_info},
         "extrinsic": {"parent": BASE_FRAME, "child": CAMERA_FRAME, "xyz": list(CAMERA_XYZ), "rpy": list(CAMERA_RPY),
                       "T_base_camera": CAMERA_EXTRINSIC.tolist()},
         "stereo": cfg.stereo.to_dict(), "mapping_lidar": MAPPING_LIDAR.to_dict(), "drive": asdict(cfg.drive),

@@ -7,7 +7,7 @@ import threading
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from fflogo_core.geometry import make_transform
+from ..geometry import make_transform
 
 
 class OdometryBuffer:
