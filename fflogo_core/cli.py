@@ -13,6 +13,7 @@ COMMANDS: dict[str, str] = {
     "bench": "fflogo_core.bench.cli",
     "train": "fflogo_core.nn.cli",
     "replay": "fflogo_ros.replay_cli",
+    "fuzz": "fflogo_ros.fuzz_cli",
 }
 
 

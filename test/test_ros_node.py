@@ -11,6 +11,7 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -54,6 +55,7 @@ class Probe(Node):
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
         self.create_subscription(PointCloud2, "/fflogo/map", self.maps.append, node_mod.latched_qos())
         self.relocalize = self.create_client(Trigger, "/fflogo/relocalize")
+        self.odom_pub = self.create_publisher(Odometry, "/odom", 100)
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         """Keep the latest localizer status values."""
@@ -198,6 +200,37 @@ def test_header_stamps_checked(running: tuple[node_mod.LocalizerNode, Probe]) ->
     assert counted("frames_processed", processed + 2) and probe.diag["stamp_resets"] == "1", probe.diag
     probe.cloud_pub.publish(_stamped(now - 10))  # a jump forward is time passing: processed
     assert counted("frames_processed", processed + 3), probe.diag
+
+
+def _odometry(t: float, x: float, frame: str = "odom", child: str = "base_link") -> Odometry:
+    """An odometry sample at stamp t, x metres along odom's x axis."""
+    msg = Odometry(child_frame_id=child)
+    msg.header.frame_id = frame
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int(round((t % 1) * 1e9))
+    msg.pose.pose.position.x, msg.pose.pose.orientation.w = x, 1.0
+    return msg
+
+
+def test_odometry_used_while_it_flows_and_dropped_cleanly(running: tuple[node_mod.LocalizerNode, Probe]) -> None:
+    """Odometry on /odom makes the odometry source 'topic' and predicts the frames it covers; a frame after the
+    odometry stopped is processed without it; samples in the wrong frames or out of order are counted."""
+    loc, probe = running
+    base = int(probe.diag["frames_processed"])
+    rejected = loc.stats.odometry_rejected
+    t0 = float(int(time.time()) - 8)  # after the stamp test's last frame (now - 10), before the clock
+    for k in range(11):
+        probe.odom_pub.publish(_odometry(t0 + 0.05 * k, 0.02 * k))
+    probe.odom_pub.publish(_odometry(t0 + 0.6, 0.3, frame="map"))  # wrong parent frame
+    probe.odom_pub.publish(_odometry(t0 + 0.1, 0.05))  # older than the newest sample
+    assert wait(lambda: loc.odometry.newest_stamp is not None and loc.odometry.newest_stamp >= t0 + 0.5)
+    assert wait(lambda: loc.stats.odometry_rejected >= rejected + 2)
+    frames = int(probe.diag.get("frames_odometry", 0))
+    probe.cloud_pub.publish(_stamped(int(t0), 300_000_000))  # covered by odometry
+    assert wait(lambda: int(probe.diag["frames_processed"]) == base + 1), probe.diag
+    assert probe.diag["odometry_source"] == "topic" and int(probe.diag["frames_odometry"]) == frames + 1, probe.diag
+    probe.cloud_pub.publish(_stamped(int(t0) + 2))  # odometry stopped 1.5 s before: constant velocity
+    assert wait(lambda: int(probe.diag["frames_processed"]) == base + 2), probe.diag
+    assert int(probe.diag["frames_odometry"]) == frames + 1 and int(probe.diag["odometry_rejected"]) >= rejected + 2
 
 
 def test_relocalize_burst_all_answered(running: tuple[node_mod.LocalizerNode, Probe]) -> None:

@@ -118,3 +118,26 @@ def test_replay_with_odometry_tf_chain_matches_ground_truth(tmp_path: Path) -> N
     s = res.summary
     assert s["tf_chain"] == "map->base_link" and s["node_frames_odometry"] == 0 and s["tf_lookups"] >= 6, s
     assert s["tf_te_max_m"] < 0.3, s
+
+
+JUMP_SEEDS = (2_000_730, 2_000_731)  # test drives: seeds 2_000_000.. (docs/ARCHITECTURE.md)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", JUMP_SEEDS)
+def test_replay_sudden_jump_never_publishes_a_wrong_pose(seed: int, tmp_path: Path) -> None:
+    """The input jumps 1.9 m (the robot carried a short way: the case a fuzz run caught the old planar fallback
+    accepting a pose 1.56 m / 89.6 deg off): no pose more than 0.3 m off is published as accepted, before or after
+    the jump, and the node localizes again after it."""
+    from fflogo_core.sim.bag import BagConfig, write_drive
+
+    root = tmp_path / "drive"
+    meta = write_drive(root, seed, name="jump", cfg=BagConfig(duration=4.0, max_size=12.0, compress=False,
+                                                             kidnap_at=1.5, kidnap_distance=1.9))
+    res = run_replay(ReplayOptions(bag=root / "jump", out=tmp_path / "out", rate=0.0, frame_timeout=60.0,
+                                   initial_pose_from_gt=True))
+    s = res.summary
+    assert res.node_returncode == 0, res.files["node_log"].read_text()[-2000:]
+    assert s["gross_errors"] == 0, s
+    after = [r for r in res.rows if r.index >= meta["kidnap"]["frame"] and r.published]
+    assert len(after) >= 10, (len(after), s)

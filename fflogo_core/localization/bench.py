@@ -64,7 +64,8 @@ def read_drive(bag: str | Path, max_frames: int | None = None) -> Drive:
     store = get_typestore(Stores.ROS2_JAZZY)
     frames, truth, odom = [], {}, []
     with Reader(bag) as reader:
-        for conn, _, raw in reader.messages():
+        wanted = [c for c in reader.connections if c.topic in (topics["points"], topics["pose"], topics.get("odom"))]
+        for conn, _, raw in reader.messages(connections=wanted):
             msg = store.deserialize_cdr(raw, conn.msgtype)
             stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             if conn.topic == topics["points"]:
@@ -237,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fflogo_core.localization.bench", description=__doc__.splitlines()[0])
     ap.add_argument("bags", nargs="+", help="rosbag2 folders written by `fflogo simulate bag`")
     ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
+    ap.add_argument("--stride", type=int, default=1,
+                    help="every Nth frame only (as a node too slow for the camera rate sees them)")
     ap.add_argument("--gicp", action="store_true", help="also run small_gicp GICP tracking on the same frames")
     ap.add_argument("--json", default=None, help="write the figures as JSON here")
     ap.add_argument("--variant", action="append", default=None, metavar="NAME:KEY=VALUE,...",
@@ -248,6 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     report = {}
     for bag in args.bags:
         drive = read_drive(bag, args.frames)
+        drive.frames = drive.frames[:: max(args.stride, 1)]
+        if drive.kidnap_frame is not None:
+            drive.kidnap_frame = -(-drive.kidnap_frame // max(args.stride, 1))  # the first kept frame after it
         runs, setup = {}, {}
         for name, over in variants:
             over = dict(over)
@@ -267,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
             sub = Drive(drive.frames[:stop], drive.truth, drive.T_base_sensor, drive.map_points)
             T0 = drive.truth.get(round(drive.frames[first][0], 6))
             gicp = evaluate_gicp(drive, run_gicp(sub, T0, LocalizerConfig(T_base_sensor=drive.T_base_sensor), start=first + 1))
-        label = f"{Path(bag).parent.name}/{Path(bag).name}"
+        label = f"{Path(bag).parent.name}/{Path(bag).name}" + (f" every {args.stride}th frame" if args.stride > 1 else "")
         print(format_table(label, runs, gicp, setup) + "\n", flush=True)
         report[label] = {"runs": runs, "gicp": gicp}
     if args.json:

@@ -116,6 +116,7 @@ class Localizer:
         self._last_covariance = UNKNOWN_COVARIANCE.copy()
         self._ff_memo: tuple[FramePoints | None, Described | None] = (None, None)  # the last frame's FF descriptors
         self._odom: np.ndarray | None = None  # T_odom_base at the frame being processed, when odometry gave it
+        self._velocity_prediction: np.ndarray | None = None  # constant velocity's, when odometry made the prediction
 
     # --- external commands ---------------------------------------------------------------------------------------
     def set_initial_pose(self, T_map_base: np.ndarray) -> None:
@@ -193,6 +194,7 @@ class Localizer:
         n_track = len(frame.points)
         timings["preprocess"] = time.perf_counter() - t
         prediction = self.motion.predict(stamp, self._odom)
+        self._velocity_prediction = None if self._odom is None else self.motion.predict(stamp)
         if n_track < c.min_frame_points:
             return self._reject(stamp, prediction, "global" if prediction is None else "tracking",
                                 f"weak overlap: {n_track} frame points < {c.min_frame_points}", n_track, timings)
@@ -324,14 +326,17 @@ class Localizer:
         ff_frame = self._ff_frame(frame)
         if ff_frame is None:
             return prediction
-        cands = [prediction] + self.engine.tracking_hypotheses(ff_frame, prediction, c.ff_hypotheses)
+        # with odometry, the constant-velocity prediction competes too (wheel slip makes the odometry delta wrong)
+        preds = [prediction] + ([self._velocity_prediction] if self._velocity_prediction is not None else [])
+        cands = preds + self.engine.tracking_hypotheses(ff_frame, prediction, c.ff_hypotheses)
         probe = frame.points[:: max(1, len(frame.points) // 500)]  # ~500 points rank the candidates
         fits = [self.map.fitness(probe, T, c.eval_distance) for T in cands]
+        base = int(np.argmax(fits[:len(preds)]))
         best = int(np.argmax(fits))
-        if best and fits[best] < fits[0] + c.ff_min_gain:  # along a corridor or a wall fitness is flat: no slide
-            best = 0
+        if best >= len(preds) and fits[best] < fits[base] + c.ff_min_gain:  # corridors/walls: flat fitness, no slide
+            best = base
         if best:
-            log.debug("FF start: hypothesis %d fits %.3f vs prediction %.3f", best, fits[best], fits[0])
+            log.debug("FF start: candidate %d fits %.3f vs prediction %.3f", best, fits[best], fits[0])
         return cands[best]
 
     def _global(self, sensor: np.ndarray, frame: FramePoints, stamp: float, prediction: np.ndarray | None,

@@ -42,6 +42,7 @@ class BagConfig:
     map_spacing: float = 2.5
     map_ply: bool = False
     kidnap_at: float | None = None  # seconds into the drive at which the robot is carried elsewhere
+    kidnap_distance: float | None = None  # carried this far (m, the nearest free place to it); None: the farthest place
     odometry: OdometryConfig | None = None  # wheel odometry (/odom and odom -> base_link on /tf); None: none
     compress: bool = True
     start_time: float = START_TIME
@@ -121,7 +122,8 @@ def plan_drive(seed: int, cfg: BagConfig) -> tuple[object, list[tuple[float, np.
     first = drive(scene, rng, cfg.kidnap_at, cfg.rate, cfg.drive, cfg.start_time)
     here = first[-1][1][:2, 3]
     cand = scene.free_space(rng, 200, clearance=cfg.drive.clearance)
-    far = cand[int(np.argmax(np.linalg.norm(cand - here, axis=1)))]
+    dist = np.linalg.norm(cand - here, axis=1)
+    far = cand[int(np.argmax(dist) if cfg.kidnap_distance is None else np.argmin(np.abs(dist - cfg.kidnap_distance)))]
     t1 = first[-1][0] + 1.0 / cfg.rate
     second = drive(scene, rng, cfg.duration - cfg.kidnap_at, cfg.rate, cfg.drive, t1, start=far)
     return scene, first + second, len(first)

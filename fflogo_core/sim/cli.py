@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--max-size", type=float, default=18.0)
     b.add_argument("--family", default=None, help="rooms, corridors, halls or warehouse (default: from the seed)")
     b.add_argument("--kidnap-at", type=float, default=None, help="seconds into the drive to teleport the robot")
+    b.add_argument("--kidnap-distance", type=float, default=None,
+                   help="teleport it this far (m; default: to the farthest free place)")
     b.add_argument("--odometry", action="store_true",
                    help="also record wheel odometry (/odom and odom -> base_link on /tf; drift 2-5 %%, slip)")
     b.add_argument("--map-ply", action="store_true", help="also write map.ply")
@@ -95,6 +97,7 @@ def _run_bag(args: argparse.Namespace) -> int:
 
     base = BagConfig()
     cfg = replace(base, family=args.family, duration=args.duration, rate=args.rate, max_size=args.max_size, kidnap_at=args.kidnap_at,
+                  kidnap_distance=args.kidnap_distance,
                   map_ply=args.map_ply, compress=not args.no_compress, odometry=OdometryConfig() if args.odometry else None,
                   stereo=replace(base.stereo, width=args.width, height=args.height))
     with _bar(int(round(args.duration * args.rate)), "stereo frames") as bar:
