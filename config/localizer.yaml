@@ -97,6 +97,7 @@ fflogo_localizer:
       fallback: "ff"  # LocalizerConfig.fallback (see its comment in fflogo_core)
       fitness_consistency: 0.95  # LocalizerConfig.fitness_consistency (see its comment in fflogo_core)
       fitness_drop_ratio: 0.8  # LocalizerConfig.fitness_drop_ratio (see its comment in fflogo_core)
+      fallback_fitness_ratio: 0.9  # a fallback pose must score this share of the recent median fitness (else flagged: an alias near the prediction)
       fallback_radius: 1.0  # LocalizerConfig.fallback_radius (see its comment in fflogo_core)
       fallback_max_hypotheses: 3  # LocalizerConfig.fallback_max_hypotheses (see its comment in fflogo_core)
       fallback_spin_step_deg: 45.0  # fallback 'ff' also tries the prediction turned in place by multiples of this (deg; 0 = off)
@@ -107,6 +108,8 @@ fflogo_localizer:
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized
       max_translation_std: 0.0  # gate on the largest translational std (m) of the covariance (0.0 = None)
       max_prediction_dt: 1.0  # gaps longer than this (s) predict no motion instead of extrapolating
+      odometry_check_translation: 0.05  # odometry and constant velocity predictions further apart (m) than this (slip): LOGO runs from both, the better fit wins
+      odometry_check_rotation_deg: 3.0  # the same check on rotation (deg)
       global_method: "planar"  # global localization: 'ff_logo' (FF on every map crop) or 'planar' (correlative search)
       planar_base_height: 0.0  # LocalizerConfig.planar_base_height (see its comment in fflogo_core)
       global_min_fitness: 0.7  # LocalizerConfig.global_min_fitness (see its comment in fflogo_core)

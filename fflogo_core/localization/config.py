@@ -112,6 +112,10 @@ class LocalizerConfig:
     # Whatever wins must still score this share of that median, else the frame is rejected: after a kidnap the
     # fallback finds "something" near the old place at fitness ~0.6 while the demo's frames score 0.86-0.99.
     fitness_drop_ratio: float = 0.8
+    # A fallback pose (a correction beyond the tracking gate) must score this share: the right pose after a spin fits
+    # as well as the frames before it, while an alias (a rotated or shifted look-alike near the prediction, as after
+    # a sudden 1.9 m jump of the input) fits 0.72-0.80 of them (BENCHMARKS.md, issue 13).
+    fallback_fitness_ratio: float = 0.9
     fallback_radius: float = 1.0
     fallback_max_hypotheses: int = 3
     # 'ff' also ranks the prediction turned in place by multiples of this (deg; 0: off) next to the FF poses.
@@ -132,6 +136,10 @@ class LocalizerConfig:
 
     # --- motion model ---------------------------------------------------------------------------------------------
     max_prediction_dt: float = 1.0  # longer gaps: predict "no motion" rather than extrapolate a stale velocity
+    # With wheel odometry: when its prediction and constant velocity's disagree by more than this (slip), LOGO also
+    # runs from the constant-velocity one and the better-fitting result is kept.
+    odometry_check_translation: float = 0.05
+    odometry_check_rotation_deg: float = 3.0
 
     # --- global localization --------------------------------------------------------------------------------------
     # Hypotheses: 'planar' (default) = gravity-aligned correlative search (wheeled-robot prior: roll = pitch = 0,

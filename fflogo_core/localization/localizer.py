@@ -28,7 +28,7 @@ from .backend import RegisterFn, default_register_fn
 from .config import LocalizerConfig
 from .descriptors import Described, load_or_build
 from .ff_engine import FFEngine
-from .gating import GateThresholds, gate
+from .gating import GateThresholds, gate, pose_jump
 from .logo_tracking import logo_track
 from .globalloc import GlobalLocalizer
 from .map import LocalizationMap
@@ -279,8 +279,9 @@ class Localizer:
         if not candidates:
             return None, "fallback" if c.fallback != "none" else "tracking", "; ".join(reasons)
         best, mode = max(candidates, key=lambda x: x[0].fitness)
-        if best.fitness < c.fitness_drop_ratio * usual:  # a kidnap often leaves a poor fit near the old place
-            return None, mode, f"fitness {best.fitness:.3f} < {c.fitness_drop_ratio:.2f} x recent {usual:.3f}"
+        ratio = c.fallback_fitness_ratio if mode == "fallback" else c.fitness_drop_ratio
+        if best.fitness < ratio * usual:  # a kidnap or jump often leaves a poor fit, or an alias, near the old place
+            return None, mode, f"{mode} fitness {best.fitness:.3f} < {ratio:.2f} x recent {usual:.3f}"
         return best, mode, ""
 
     def _fallback(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray) -> Alignment | None:
@@ -317,7 +318,16 @@ class Localizer:
             t = time.perf_counter()
             start = self._ff_start(frame, prediction)
             timings["ff"] = time.perf_counter() - t
-        return logo_track(self.map, frame, start, c.registration, *args, c.logo_patch_points)[0]
+        T = logo_track(self.map, frame, start, c.registration, *args, c.logo_patch_points)[0]
+        alt = self._velocity_prediction
+        if alt is not None:
+            jump_t, jump_r = pose_jump(alt, prediction)
+            if jump_t > c.odometry_check_translation or jump_r > c.odometry_check_rotation_deg:  # wheel slip?
+                T_alt = logo_track(self.map, frame, alt, c.registration, *args, c.logo_patch_points)[0]
+                fits = [self.map.fitness(frame.points, X, c.eval_distance) for X in (T, T_alt)]
+                log.debug("odometry and velocity disagree by %.3f m / %.1f deg: fits %.3f / %.3f", jump_t, jump_r, *fits)
+                T = T_alt if fits[1] > fits[0] else T
+        return T
 
     def _ff_start(self, frame: FramePoints, prediction: np.ndarray) -> np.ndarray:
         """The best-fitting (at eval_distance) of the prediction and the FF coarse poses; an FF pose must beat the
