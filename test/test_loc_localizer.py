@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fflogo_core.geometry import invert, registration_errors, transform_points, xyz_rpy_to_matrix
+from fflogo_core.geometry import registration_errors, xyz_rpy_to_matrix
 from fflogo_core.localization import Localizer, LocalizerConfig
 from fflogo_core.localization.synthetic import T_BASE_CAMERA, SyntheticScene, drive, make_scene
 
@@ -196,23 +196,14 @@ DEMO_BAG = Path(__file__).resolve().parents[1] / "bags" / "demo" / "demo"
 
 @pytest.mark.slow
 def test_sudden_input_jumps_never_accept_an_alias() -> None:
-    """The demo's frames, with the input jumping 1.9 m (and turning) every 14 frames, as if the robot were carried:
-    the frame then is exactly what the robot sees at T_true @ jump^-1. No accepted pose is more than 0.3 m off that,
-    and tracking resumes after each jump. (Before fallback_fitness_ratio the 'ff' fallback accepted a rotated alias
-    near the old pose at 0.80 of the usual fitness after the second jump, and tracking stayed on it up to 5 m off.)"""
+    """The demo's frames, with the input jumping 1.9 m (and turning) every 14 frames, as if the robot were carried
+    (fflogo_core.localization.jumps): no accepted pose is more than 0.3 m off the moved truth, and tracking resumes
+    after each jump. (Before fallback_fitness_ratio the 'ff' fallback accepted a rotated alias near the old pose at
+    0.80 of the usual fitness after the second jump, and tracking stayed on it, up to 5 m off.)"""
     from fflogo_core.localization.bench import read_drive
+    from fflogo_core.localization.jumps import run_jumps
 
     drive = read_drive(DEMO_BAG, max_frames=60)
-    loc = Localizer(drive.map_points, LocalizerConfig(T_base_sensor=drive.T_base_sensor))
-    T_bs, jump, rng = drive.T_base_sensor, np.eye(4), np.random.default_rng(0)
-    accepted_after = {}
-    for i, (stamp, points) in enumerate(drive.frames):
-        if i % 14 == 7:
-            a, yaw = rng.uniform(0, 2 * np.pi), rng.uniform(-np.pi, np.pi)
-            jump = xyz_rpy_to_matrix((1.9 * np.cos(a), 1.9 * np.sin(a), 0.0), (0.0, 0.0, yaw)) @ jump
-        e = loc.process(transform_points(invert(T_bs) @ jump @ T_bs, points), stamp)
-        if e.accepted:
-            te = registration_errors(e.pose, drive.truth[round(stamp, 6)] @ invert(jump))[1]
-            assert te < 0.3, (i, e.mode, te, e.fitness)
-            accepted_after[(i - 7) // 14] = accepted_after.get((i - 7) // 14, 0) + 1
-    assert all(accepted_after.get(k, 0) >= 5 for k in range(4)), accepted_after
+    run = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor), seed=0)
+    assert not run.wrong and run.worst < 0.3, run.wrong
+    assert all(run.accepted_after_jump.get(k, 0) >= 5 for k in range(4)), run.accepted_after_jump

@@ -1,0 +1,79 @@
+"""Sudden jumps of the input: a drive's frames, moved every `period` frames as if the robot were carried `distance`
+m in a random direction and turned by a random yaw. The moved frame is exactly what the robot sees at
+T_true @ jump^-1, so every accepted pose can be checked; a localizer must flag, never accept, a look-alike.
+
+    python -m fflogo_core.localization.jumps bags/demo/demo [--seed 0] [--frames N] [--variant NAME:key=value,...]
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import invert, registration_errors, transform_points, xyz_rpy_to_matrix
+from .bench import Drive, parse_variant, read_drive
+from .config import LocalizerConfig
+from .localizer import Localizer
+
+GROSS_M = 0.3
+
+
+@dataclass
+class JumpRun:
+    """Accepted poses, those more than GROSS_M off the moved truth, and accepted frames after each jump."""
+
+    accepted: int = 0
+    wrong: list[tuple[int, str, float, float]] = field(default_factory=list)  # (frame, mode, error m, fitness)
+    worst: float = 0.0
+    accepted_after_jump: dict[int, int] = field(default_factory=dict)
+
+
+def run_jumps(drive: Drive, config: LocalizerConfig, seed: int = 0, period: int = 14, distance: float = 1.9) -> JumpRun:
+    """Localize the drive's frames with a jump every period frames (the first at period // 2)."""
+    loc = Localizer(drive.map_points, config)
+    T_bs, jump, rng, out = drive.T_base_sensor, np.eye(4), np.random.default_rng(seed), JumpRun()
+    for i, (stamp, points) in enumerate(drive.frames):
+        if i % period == period // 2:
+            a, yaw = rng.uniform(0, 2 * np.pi), rng.uniform(-np.pi, np.pi)
+            jump = xyz_rpy_to_matrix((distance * np.cos(a), distance * np.sin(a), 0.0), (0.0, 0.0, yaw)) @ jump
+        est = loc.process(transform_points(invert(T_bs) @ jump @ T_bs, points), stamp)
+        if not est.accepted:
+            continue
+        te = registration_errors(est.pose, drive.truth[round(stamp, 6)] @ invert(jump))[1]
+        out.accepted += 1
+        out.worst = max(out.worst, te)
+        k = (i - period // 2) // period
+        out.accepted_after_jump[k] = out.accepted_after_jump.get(k, 0) + 1
+        if te > GROSS_M:
+            out.wrong.append((i, est.mode, te, est.fitness))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: one table row per variant on the same jumped frames."""
+    ap = argparse.ArgumentParser(prog="python -m fflogo_core.localization.jumps", description=__doc__.splitlines()[0])
+    ap.add_argument("bag", help="rosbag2 folder written by `fflogo simulate bag` (e.g. bags/demo/demo)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the jump directions and turns")
+    ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
+    ap.add_argument("--period", type=int, default=14, help="frames between jumps")
+    ap.add_argument("--distance", type=float, default=1.9, help="jump length (m)")
+    ap.add_argument("--variant", action="append", default=None, metavar="NAME:KEY=VALUE,...",
+                    help="LocalizerConfig variant, repeatable (default: the shipped config)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    drive = read_drive(args.bag, args.frames)
+    print(f"{args.bag}: {len(drive.frames)} frames, a {args.distance} m jump every {args.period}, seed {args.seed}\n")
+    print("| variant | accepted | accepted > 0.3 m off | worst accepted error (m) | wrong frames (mode, error m, fitness) |")
+    print("|---|---|---|---|---|")
+    for name, over in [parse_variant(v) for v in (args.variant or ["shipped:"])]:
+        r = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor, **over), args.seed, args.period,
+                      args.distance)
+        wrong = ", ".join(f"{i} ({m}, {te:.2f}, {f:.2f})" for i, m, te, f in r.wrong[:6]) + (" ..." if len(r.wrong) > 6 else "")
+        print(f"| {name} | {r.accepted} | {len(r.wrong)} | {r.worst:.3f} | {wrong} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
