@@ -53,6 +53,8 @@ class FrameStats:
     frames_odometry: int = 0  # frames predicted from the odometry delta
     odometry_rejected: int = 0  # odometry samples dropped (wrong frames, NaN, out of order)
     stamp_resets: int = 0  # jumps of the input clock backwards that restarted the localization
+    initialpose_accepted: int = 0  # /initialpose messages taken
+    initialpose_rejected: int = 0  # /initialpose messages refused (wrong frame, NaN, no map under them)
     _recent: deque = field(default_factory=deque)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -134,6 +136,7 @@ class FrameStats:
                 "input_reliability": self.input_reliability,
                 "odometry_source": self.odometry_source, "frames_odometry": self.frames_odometry,
                 "odometry_rejected": self.odometry_rejected, "stamp_resets": self.stamp_resets,
+                "initialpose_accepted": self.initialpose_accepted, "initialpose_rejected": self.initialpose_rejected,
             }
             message = self.status if failure == NONE else f"{self.status}: {failure}"
         status = DiagnosticStatus(level=level, name=STATUS_NAME, message=message, hardware_id=hardware_id,

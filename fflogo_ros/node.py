@@ -330,18 +330,22 @@ class LocalizerRuntime:
         """Check frame and values, fit z to the map, queue the pose for the worker."""
         s = self.settings
         if msg.header.frame_id not in (s["map_frame"], ""):
-            self.get_logger().warn(f"/initialpose in frame {msg.header.frame_id!r} ignored: expected {s['map_frame']!r}")
+            self.get_logger().warn(f"/initialpose in frame {msg.header.frame_id[:64]!r} ignored: expected "
+                                   f"{s['map_frame']!r}", throttle_duration_sec=1.0)
+            self.stats.initialpose_rejected += 1
             return
         try:
             T = pose_msg_to_matrix(msg.pose.pose)
         except ValueError as exc:
-            self.get_logger().warn(f"/initialpose rejected: {exc}")
+            self.get_logger().warn(f"/initialpose rejected: {exc}", throttle_duration_sec=1.0)
+            self.stats.initialpose_rejected += 1
             return
         reach = float(s["localizer.global_initial_pose_radius"])
         near = (self.map_points[:, 0] - T[0, 3]) ** 2 + (self.map_points[:, 1] - T[1, 3]) ** 2 <= reach * reach
         if not near.any():  # a click off the map: the search around it could never succeed
             self.get_logger().warn(f"/initialpose ({T[0, 3]:.2f}, {T[1, 3]:.2f}) rejected: no map point within "
-                                   f"{reach:.1f} m (localizer.global_initial_pose_radius)")
+                                   f"{reach:.1f} m (localizer.global_initial_pose_radius)", throttle_duration_sec=1.0)
+            self.stats.initialpose_rejected += 1
             return
         if s["initialpose.fit_z"]:
             z = floor_height(self.map_points, T[0, 3], T[1, 3], float(s["initialpose.fit_radius"]))
@@ -350,6 +354,7 @@ class LocalizerRuntime:
             else:
                 T[2, 3] = z + float(s["initialpose.base_height"])
         self.get_logger().info(f"initial pose set: xyz {np.round(T[:3, 3], 3).tolist()}")
+        self.stats.initialpose_accepted += 1
         self.last_initial_pose = T
         with self._cmd_lock:
             self._commands.append(("initial_pose", T))
@@ -433,7 +438,11 @@ class LocalizerRuntime:
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
             self._publish_pose(est, msg.header.stamp, odom)
         if est.accepted and est.mode == "global":
-            self._catch_up(stamp)
+            try:
+                self._catch_up(stamp)
+            except Exception as exc:  # noqa: BLE001 - the frame itself was handled and counted; only the catch-up is lost
+                self.get_logger().error(f"catch-up failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
+                                        throttle_duration_sec=5.0)
         elif est.accepted:
             with self._backlog_lock:
                 self._backlog.clear()
@@ -460,11 +469,17 @@ class LocalizerRuntime:
             if not items:
                 return
             frames, msgs = [], []
+            s = self.settings
+            now, last = self.get_clock().now().nanoseconds * 1e-9, after
             for m in items:
-                try:
+                try:  # the same checks as a frame the worker takes (stamps first: the track must stay monotonic)
+                    if check_stamp(m.header.stamp, now, last, float(s["stamps.max_future"]),
+                                   float(s["stamps.reset_after"])) == CLOCK_RESET:
+                        continue
                     t = stamp_to_sec(m.header.stamp)
                     frames.append((self._sensor_points(m), t, self._odometry_at(t)))
                     msgs.append(m)
+                    last = t
                 except MalformedCloud:
                     continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
             estimates = self.localizer.catch_up(frames)

@@ -53,7 +53,9 @@ def _xyz_dtype(msg: Any) -> np.dtype:
     missing = [n for n in "xyz" if n not in fields]
     if missing:
         raise MalformedCloud(MISSING_XYZ, f"no field(s) {missing} in {sorted(fields)}")
-    if int(msg.point_step) > len(msg.data) and int(msg.width) * int(msg.height) > 0:  # also keeps numpy's itemsize < 2^31
+    if int(msg.width) * int(msg.height) == 0:  # before any size arithmetic: point_step may be anything then
+        raise MalformedCloud(EMPTY, f"cloud has {msg.width}x{msg.height} points")
+    if int(msg.point_step) > len(msg.data):  # also keeps numpy's itemsize < 2^31
         raise MalformedCloud(TRUNCATED, f"point_step {msg.point_step} exceeds the {len(msg.data)} B of data")
     order = ">" if msg.is_bigendian else "<"
     formats, offsets = [], []

@@ -277,7 +277,7 @@ def _wait_idle(rec: Recorder, last_stamp: int | None, timeout: float) -> None:
     rec.wait_for(idle, timeout)
 
 
-def _stop(proc: subprocess.Popen, timeout: float = 40.0) -> int | None:
+def stop_node(proc: subprocess.Popen, timeout: float = 40.0) -> int | None:
     """SIGINT the node, then kill it if it does not exit."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
@@ -366,7 +366,7 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
             _wait_idle(rec, stamps[-1] if stamps else None, opts.frame_timeout)
             time.sleep(0.3)  # the last pose / diagnostics in flight
         finally:
-            code = _stop(proc)
+            code = stop_node(proc)
             executor.shutdown(timeout_sec=2.0)
             rec.destroy_node()
             rclpy.shutdown(context=ctx)

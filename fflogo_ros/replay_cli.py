@@ -6,6 +6,17 @@ import shlex
 from pathlib import Path
 
 
+def parse_params(items: list[str]) -> dict[str, str]:
+    """`-p NAME:=VALUE` arguments as {NAME: VALUE}; ValueError on one without `:=`."""
+    overrides = {}
+    for item in items:
+        name, sep, value = item.partition(":=")
+        if not sep:
+            raise ValueError(f"--param expects NAME:=VALUE, got {item!r}")
+        overrides[name] = value
+    return overrides
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of `fflogo replay`."""
     parser.add_argument("bag", type=Path, help="rosbag2 folder, or a drive folder holding one (map.pcd beside it)")
@@ -38,12 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from .replay import ReplayOptions, run_replay  # noqa: PLC0415 - rclpy only when the command runs
     from .scoring import format_summary  # noqa: PLC0415
 
-    overrides = {}
-    for item in args.param:
-        name, sep, value = item.partition(":=")
-        if not sep:
-            raise ValueError(f"--param expects NAME:=VALUE, got {item!r}")
-        overrides[name] = value
+    overrides = parse_params(args.param)
     opts = ReplayOptions(bag=args.bag, out=args.out, params=args.params, rate=args.rate, max_frames=args.max_frames,
                          initial_pose_from_gt=args.initial_pose_from_gt,
                          node_cmd=shlex.split(args.node_cmd) if args.node_cmd else None, overrides=overrides,
