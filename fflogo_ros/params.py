@@ -149,6 +149,7 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "max_prediction_dt": "gaps longer than this (s) predict no motion instead of extrapolating",
     "odometry_check_translation": "odometry and constant velocity predictions further apart (m) than this (slip): LOGO runs from both, the better fit wins",
     "odometry_check_rotation_deg": "the same check on rotation (deg)",
+    "odometry_check_max_gap": "that check only for frames at most this many s after the last pose",
     "global_crop_radius": "global localization: radius (m) of each candidate map crop",
     "global_grid_stride": "global localization: grid stride (m) of candidate crops",
     "global_max_candidates": "global localization: most candidate crops tried per frame",

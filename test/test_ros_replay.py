@@ -98,7 +98,8 @@ def test_replay_with_odometry_tf_chain_matches_ground_truth(tmp_path: Path) -> N
     from odometry and publishes map -> odom; the replay's TF listener (a second node) looks up map -> base_link
     through map -> odom -> base_link at each frame stamp. The transform published for each frame gives the ground
     truth within the pose error; the tf2-style lookup (the previous frame's correction, future-dated) is within a
-    few cm at the median. Without odometry the node publishes map -> base_link."""
+    few cm at the median. odom -> base_link from /tf works as the source too; without odometry the node publishes
+    map -> base_link."""
     from fflogo_core.sim.bag import BagConfig, write_drive
     from fflogo_core.sim.odometry import OdometryConfig
 
@@ -113,6 +114,10 @@ def test_replay_with_odometry_tf_chain_matches_ground_truth(tmp_path: Path) -> N
     assert s["node_frames_odometry"] >= 28 and s["tf_chain"] == "map->odom->base_link", s
     assert s["tf_lookup_pct"] >= 95 and s["tf_own_te_max_m"] <= s["te_max_m"] + 1e-3, s
     assert s["tf_te_median_m"] < 0.03, s
+    res = run_replay(ReplayOptions(bag=root / "odo", out=tmp_path / "out_tf", rate=0.0, frame_timeout=60.0,
+                                   max_frames=8, overrides={"odometry.source": "tf"}))
+    assert res.final_diagnostics["odometry_source"] == "tf" and res.summary["node_frames_odometry"] >= 6, res.summary
+    assert res.summary["tf_chain"] == "map->odom->base_link" and res.summary["gross_errors"] == 0, res.summary
     res = run_replay(ReplayOptions(bag=root / "odo", out=tmp_path / "out2", rate=0.0, frame_timeout=60.0,
                                    odometry=False, max_frames=8))
     s = res.summary

@@ -138,8 +138,11 @@ class LocalizerConfig:
     max_prediction_dt: float = 1.0  # longer gaps: predict "no motion" rather than extrapolate a stale velocity
     # With wheel odometry: when its prediction and constant velocity's disagree by more than this (slip), LOGO also
     # runs from the constant-velocity one and the better-fitting result is kept.
+    # Only for frames at most odometry_check_max_gap s after the last pose: over longer gaps constant velocity is
+    # the worse guess, and the second LOGO only costs time (measured in real time, BENCHMARKS.md issue 13).
     odometry_check_translation: float = 0.05
     odometry_check_rotation_deg: float = 3.0
+    odometry_check_max_gap: float = 0.2
 
     # --- global localization --------------------------------------------------------------------------------------
     # Hypotheses: 'planar' (default) = gravity-aligned correlative search (wheeled-robot prior: roll = pitch = 0,

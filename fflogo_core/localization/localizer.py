@@ -194,7 +194,8 @@ class Localizer:
         n_track = len(frame.points)
         timings["preprocess"] = time.perf_counter() - t
         prediction = self.motion.predict(stamp, self._odom)
-        self._velocity_prediction = None if self._odom is None else self.motion.predict(stamp)
+        recent = self._last_stamp is not None and stamp - self._last_stamp <= c.odometry_check_max_gap
+        self._velocity_prediction = self.motion.predict(stamp) if self._odom is not None and recent else None
         if n_track < c.min_frame_points:
             return self._reject(stamp, prediction, "global" if prediction is None else "tracking",
                                 f"weak overlap: {n_track} frame points < {c.min_frame_points}", n_track, timings)
