@@ -110,7 +110,7 @@ fflogo_localizer:
       max_prediction_dt: 1.0  # gaps longer than this (s) predict no motion instead of extrapolating
       odometry_check_translation: 0.05  # odometry and constant velocity predictions further apart (m) than this (slip): LOGO runs from both, the better fit wins
       odometry_check_rotation_deg: 3.0  # the same check on rotation (deg)
-      odometry_check_max_gap: 0.2  # that check only for frames at most this many s after the last pose
+      odometry_check_max_gap: 0.25  # that check only for frames at most this many s after the last pose
       global_method: "planar"  # global localization: 'ff_logo' (FF on every map crop) or 'planar' (correlative search)
       planar_base_height: 0.0  # LocalizerConfig.planar_base_height (see its comment in fflogo_core)
       global_min_fitness: 0.7  # LocalizerConfig.global_min_fitness (see its comment in fflogo_core)

@@ -142,7 +142,7 @@ class LocalizerConfig:
     # the worse guess, and the second LOGO only costs time (measured in real time, BENCHMARKS.md issue 13).
     odometry_check_translation: float = 0.05
     odometry_check_rotation_deg: float = 3.0
-    odometry_check_max_gap: float = 0.2
+    odometry_check_max_gap: float = 0.25
 
     # --- global localization --------------------------------------------------------------------------------------
     # Hypotheses: 'planar' (default) = gravity-aligned correlative search (wheeled-robot prior: roll = pitch = 0,
