@@ -32,8 +32,8 @@ fflogo_localizer:
     topics:
       odom: "/odom"  # input nav_msgs/Odometry (header.frame_id odom_frame, child_frame_id base_frame)
     odometry:
-      tolerance: 0.1  # a frame at most this many s newer than the newest odometry sample still uses it; beyond, the frame is predicted at constant velocity (odometry stopped or lags)
-      wait: 0.05  # seconds the worker waits for an odometry sample at or after the frame's stamp
+      tolerance: 0.25  # a frame at most this many s newer than the newest odometry sample uses the odometry extrapolated at its last velocity; beyond, the frame is predicted at constant velocity (odometry stopped or lags)
+      wait: 0.0  # seconds the worker waits for an odometry sample at or after the frame's stamp (0: extrapolate at once; waiting cost real-time frames on 2 cores, BENCHMARKS.md)
     stamps:
       max_future: 2.0  # clouds stamped more than this many s ahead of the node's clock are dropped ('future_stamp'); 0 disables
       reset_after: 5.0  # a cloud stamped more than this many s before the last one restarts the localization (a replayed or restarted source); a smaller step back is dropped ('out_of_order')

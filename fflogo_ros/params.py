@@ -70,10 +70,12 @@ NODE_PARAMS: tuple[Param, ...] = (
           "base_frame on topics.tf), 'auto' (the first of the two that arrives) or 'none' (constant velocity only)",
           ("auto", "topic", "tf", "none")),
     Param("topics.odom", "/odom", "input nav_msgs/Odometry (header.frame_id odom_frame, child_frame_id base_frame)"),
-    Param("odometry.tolerance", 0.1,
-          "a frame at most this many s newer than the newest odometry sample still uses it; beyond, the frame is "
-          "predicted at constant velocity (odometry stopped or lags)"),
-    Param("odometry.wait", 0.05, "seconds the worker waits for an odometry sample at or after the frame's stamp"),
+    Param("odometry.tolerance", 0.25,
+          "a frame at most this many s newer than the newest odometry sample uses the odometry extrapolated at its "
+          "last velocity; beyond, the frame is predicted at constant velocity (odometry stopped or lags)"),
+    Param("odometry.wait", 0.0,
+          "seconds the worker waits for an odometry sample at or after the frame's stamp (0: extrapolate at once; "
+          "waiting cost real-time frames on 2 cores, BENCHMARKS.md)"),
     Param("stamps.max_future", 2.0,
           "clouds stamped more than this many s ahead of the node's clock are dropped ('future_stamp'); 0 disables"),
     Param("stamps.reset_after", 5.0,

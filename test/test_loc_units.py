@@ -152,3 +152,18 @@ def test_config_round_trip_and_validation() -> None:
         LocalizerConfig.from_dict({"no_such_key": 1})
     with pytest.raises(ValueError, match="4x4"):
         LocalizerConfig(T_base_sensor=np.eye(3))
+
+
+def test_odometry_buffer_interpolates_and_extrapolates_briefly() -> None:
+    """Between samples: interpolated; up to `tolerance` past the newest: its velocity extrapolated; beyond or
+    before the first: None; a sample not newer than the newest is refused."""
+    from fflogo_core.localization.odometry import OdometryBuffer
+
+    buf = OdometryBuffer(tolerance=0.25)
+    turn = xyz_rpy_to_matrix((0.1, 0.0, 0.0), (0.0, 0.0, np.radians(5.0)))
+    assert buf.add(0.0, np.eye(4)) and buf.add(0.1, turn) and not buf.add(0.05, np.eye(4))
+    assert buf.at(-0.1) is None and buf.at(0.4) is None
+    half = buf.at(0.05)
+    assert abs(half[0, 3] - 0.05) < 1e-9 and abs(np.degrees(np.arctan2(half[1, 0], half[0, 0])) - 2.5) < 1e-6
+    dt, dr = pose_jump(buf.at(0.2), turn @ turn)
+    assert dt < 1e-9 and dr < 1e-6

@@ -7,12 +7,13 @@ import threading
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from ..geometry import make_transform
+from ..geometry import invert, make_transform
+from .motion import se3_exp, se3_log
 
 
 class OdometryBuffer:
     """Thread-safe, time-ordered T_odom_base samples (the newest `capacity`); at() interpolates between the two
-    samples around a stamp, or holds the newest one when the stamp is at most `tolerance` s past it."""
+    samples around a stamp, or extrapolates the last two when the stamp is at most `tolerance` s past the newest."""
 
     def __init__(self, capacity: int = 2000, tolerance: float = 0.1) -> None:
         """Empty buffer."""
@@ -55,13 +56,20 @@ class OdometryBuffer:
             return self._stamps[-1] if self._stamps else None
 
     def at(self, stamp: float) -> np.ndarray | None:
-        """T_odom_base at stamp, or None when stamp lies before the first sample or more than tolerance past the last."""
+        """T_odom_base at stamp, or None when stamp lies before the first sample or more than tolerance past the last
+        (up to tolerance past it: extrapolated at the last two samples' velocity)."""
         with self._lock:
             if not self._stamps or stamp < self._stamps[0]:
                 return None
             i = bisect.bisect_left(self._stamps, stamp)
             if i == len(self._stamps):
-                return self._poses[-1].copy() if stamp - self._stamps[-1] <= self.tolerance else None
+                if stamp - self._stamps[-1] > self.tolerance:
+                    return None
+                if len(self._stamps) < 2:
+                    return self._poses[-1].copy()
+                (t0, T0), (t1, T1) = (self._stamps[-2], self._poses[-2]), (self._stamps[-1], self._poses[-1])
+                # past the newest sample (odometry still in flight): its last velocity, extrapolated
+                return T1 @ se3_exp(se3_log(invert(T0) @ T1) * ((stamp - t1) / (t1 - t0)))
             if self._stamps[i] == stamp or i == 0:
                 return self._poses[i].copy()
             (t0, T0), (t1, T1) = (self._stamps[i - 1], self._poses[i - 1]), (self._stamps[i], self._poses[i])
