@@ -1,6 +1,7 @@
 """Hostile input: the fuzzer's expected outcomes checked offline, then a bounded fuzz of the node (subprocess)."""
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -107,8 +108,11 @@ def test_fuzz_the_node(tmp_path: Path) -> None:
     # RSS bound looser than the CLI's 10 %: after the coverage round (~380 messages) only ~70 follow here, so the
     # growth measures allocator noise (one 14.7 MB cloud more or less in a free list), not a leak; the 10 % criterion
     # is checked by the long run (`fflogo fuzz --messages 10000`, whose default max_rss_growth is 0.10).
+    # its own DDS domain: the fuzz's publishers of hostile QoS and its killed bursts must not linger in the discovery
+    # of the other ROS tests of this run (an 'auto' input QoS re-subscribes when the publishers change)
+    own_domain = (int(os.environ.get("ROS_DOMAIN_ID", "0")) + 50) % 101
     cfg = fuzz.FuzzConfig(messages=450, seed=SEED, bag=DEMO, out=tmp_path / "fuzz", final_frames=20,
-                          max_rss_growth=0.25)
+                          max_rss_growth=0.25, domain_id=own_domain)
     report = fuzz.run_fuzz(cfg)
     summary = fuzz.format_report(report)
     assert report["ok"], summary + "\n" + "\n".join(report["mismatches"][:20]) + "\n" + "\n".join(report["uncaught_lines"])

@@ -82,7 +82,10 @@ def running(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[node_mod
     rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
     loc = node_mod.LocalizerNode(context=ctx, parameter_overrides=[
         Parameter("map_path", value=str(map_path)), Parameter("diagnostics_period", value=0.2),
-        Parameter("initialpose.base_height", value=0.1)])
+        Parameter("initialpose.base_height", value=0.1),
+        # fixed: 'auto' re-subscribes when the publishers' QoS changes, and nodes of earlier test modules in this
+        # domain may linger in discovery for a while (the choice itself: test_input_reliability_follows_the_publishers)
+        Parameter("input_qos.reliability", value="reliable")])
     probe = Probe(ctx)
     executor = MultiThreadedExecutor(num_threads=2, context=ctx)
     executor.add_node(loc)
