@@ -172,8 +172,8 @@ def test_initialpose_checked_and_z_fitted(running: tuple[node_mod.LocalizerNode,
 
 
 def _stamped(sec: int, nanosec: int = 0) -> PointCloud2:
-    """A valid cloud with a raw header stamp."""
-    msg = _cloud()
+    """A valid cloud with a raw header stamp (20 points: rejected as weak overlap at once, no global search)."""
+    msg = _cloud(n=20)
     msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
     return msg
 
