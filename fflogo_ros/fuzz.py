@@ -53,7 +53,7 @@ from . import pointcloud as pc
 from .convert import stamp_to_ns
 from .diagnostics import INTERNAL, values_of
 from .malformed import KINDS, corrupt
-from .replay import Recorder, stop_node
+from .replay import Recorder, node_values, stop_node
 
 log = logging.getLogger(__name__)
 
@@ -707,12 +707,6 @@ def params_file(params: Path | None) -> Path:
 
 def _flat_params(params: Path) -> dict[str, Any]:
     """The node's parameters in a params file, flattened to dotted names."""
-    import yaml  # noqa: PLC0415
-
-    from .params import NODE_NAME  # noqa: PLC0415
-
-    data = yaml.safe_load(params.read_text()) or {}
-    values = (data.get(NODE_NAME) or data.get("/**") or {}).get("ros__parameters", {})
     out: dict[str, Any] = {}
 
     def walk(prefix: str, d: dict[str, Any]) -> None:
@@ -721,7 +715,7 @@ def _flat_params(params: Path) -> dict[str, Any]:
                 walk(f"{prefix}{k}.", v)
             else:
                 out[f"{prefix}{k}"] = v
-    walk("", values)
+    walk("", node_values(params))
     return out
 
 

@@ -416,13 +416,15 @@ class LocalizerRuntime:
         self.get_logger().warn(f"malformed cloud dropped ({self.stats.malformed} so far): {exc}",
                                throttle_duration_sec=float(self.settings["malformed_log_period"]))
 
+    def _stamp_verdict(self, stamp: Any, last: float | None) -> str:
+        """check_stamp against the node's clock and the stamps.* parameters (MalformedCloud for a bad stamp)."""
+        s = self.settings
+        return check_stamp(stamp, self.get_clock().now().nanoseconds * 1e-9, last, float(s["stamps.max_future"]),
+                           float(s["stamps.reset_after"]))
+
     def _check_stamp(self, stamp: Any) -> None:
         """MalformedCloud for a bad stamp; a jump of the clock backwards restarts the localization."""
-        s = self.settings
-        now = self.get_clock().now().nanoseconds * 1e-9
-        verdict = check_stamp(stamp, now, self._last_frame_stamp, float(s["stamps.max_future"]),
-                              float(s["stamps.reset_after"]))
-        if verdict == CLOCK_RESET:
+        if self._stamp_verdict(stamp, self._last_frame_stamp) == CLOCK_RESET:
             self.get_logger().warn(f"input clock jumped back by {self._last_frame_stamp - stamp_to_sec(stamp):.1f} s "
                                    "(restarted source?): localizing globally again")
             self.stats.stamp_resets += 1
@@ -479,13 +481,10 @@ class LocalizerRuntime:
                 self._backlog.clear()
             if not items:
                 return
-            frames, msgs = [], []
-            s = self.settings
-            now, last = self.get_clock().now().nanoseconds * 1e-9, after
+            frames, msgs, last = [], [], after
             for m in items:
                 try:  # the same checks as a frame the worker takes (stamps first: the track must stay monotonic)
-                    if check_stamp(m.header.stamp, now, last, float(s["stamps.max_future"]),
-                                   float(s["stamps.reset_after"])) == CLOCK_RESET:
+                    if self._stamp_verdict(m.header.stamp, last) == CLOCK_RESET:
                         continue
                     t = stamp_to_sec(m.header.stamp)
                     frames.append((self._sensor_points(m), t, self._odometry_at(t)))

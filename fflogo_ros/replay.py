@@ -160,7 +160,7 @@ def _params_file(opts: ReplayOptions) -> Path:
     return Path(get_package_share_directory("fflogo_ros")) / "config" / "localizer.yaml"
 
 
-def _node_values(params: Path) -> dict[str, Any]:
+def node_values(params: Path) -> dict[str, Any]:
     """The node's ros__parameters in the params file (its own section, else /**)."""
     import yaml  # noqa: PLC0415
 
@@ -172,7 +172,7 @@ def _node_values(params: Path) -> dict[str, Any]:
 
 def _param_group(params: Path, group: str) -> dict[str, Any]:
     """The `group.*` parameters the params file sets, nested (`group: {k: v}`) or flat (`group.k: v`)."""
-    values = _node_values(params)
+    values = node_values(params)
     out = dict(values.get(group, {}))
     out.update({k.split(".", 1)[1]: v for k, v in values.items() if k.startswith(group + ".")})
     return out
@@ -180,7 +180,7 @@ def _param_group(params: Path, group: str) -> dict[str, Any]:
 
 def _param_value(params: Path, name: str, default: Any) -> Any:
     """A top-level parameter's value in the params file, else default."""
-    return _node_values(params).get(name, default)
+    return node_values(params).get(name, default)
 
 
 def _load_topics(params: Path) -> dict[str, str]:
