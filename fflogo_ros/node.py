@@ -449,7 +449,7 @@ class LocalizerRuntime:
         self.stats.on_estimate(est.status, est.accepted, est.reason, est.mode, est.fitness, est.latency,
                                msg.header.stamp, odometry=odom is not None)
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
-            self._publish_pose(est, msg.header.stamp, odom)
+            self._publish_pose(est, msg.header.stamp)
         if est.accepted and est.mode == "global":
             try:
                 self._catch_up(stamp)
@@ -493,9 +493,9 @@ class LocalizerRuntime:
                 except MalformedCloud:
                     continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
             estimates = self.localizer.catch_up(frames)
-            for m, (_, _, odom), est in zip(msgs, frames, estimates):
+            for m, est in zip(msgs, estimates):
                 self.stats.on_caught_up(est.fitness, est.latency, m.header.stamp)
-                self._publish_pose(est, m.header.stamp, odom)
+                self._publish_pose(est, m.header.stamp)
                 self._last_frame_stamp = est.stamp
                 self._publish_diagnostics()
             self.get_logger().info(f"caught up {len(estimates)} of {len(frames)} frames dropped during a global search")
@@ -512,7 +512,7 @@ class LocalizerRuntime:
         points = cloud_to_xyz(msg)
         return points if frame == s["sensor_frame"] else transform_points(self.T_sensor_base, points)
 
-    def _publish_pose(self, est: Estimate, stamp: Any, odom: np.ndarray | None) -> None:
+    def _publish_pose(self, est: Estimate, stamp: Any) -> None:
         """PoseStamped and PoseWithCovarianceStamped of base_frame in map_frame, stamped with the input stamp; the
         transform on /tf for an accepted pose."""
         s = self.settings
@@ -524,12 +524,14 @@ class LocalizerRuntime:
         msg.pose.covariance = covariance_to_msg(est.covariance)
         self.pose_cov_pub.publish(msg)
         if est.accepted and self.tf_pub is not None:
-            self._publish_transform(est.pose, stamp, odom)
+            self._publish_transform(est.pose, stamp)
 
-    def _publish_transform(self, T_map_base: np.ndarray, stamp: Any, odom: np.ndarray | None) -> None:
-        """map -> odom when odometry is in use (from this frame's odometry pose, else the last map -> odom again),
-        map -> base_link without odometry; future-dated by transform_tolerance."""
+    def _publish_transform(self, T_map_base: np.ndarray, stamp: Any) -> None:
+        """map -> odom when odometry is in use (from the odometry pose at the frame's stamp as known now, after the
+        registration: interpolated where the prediction may have had to extrapolate; without one, the last map -> odom
+        again), map -> base_link without odometry; future-dated by transform_tolerance."""
         s = self.settings
+        odom = self._odometry_at(stamp_to_sec(stamp))
         when = tf_out.future_dated(stamp, float(s["transform_tolerance"]))
         if self._odom_source in (None, "none"):
             t = tf_out.transform_msg(T_map_base, s["map_frame"], s["base_frame"], when)
