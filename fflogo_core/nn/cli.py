@@ -9,6 +9,7 @@ from pathlib import Path
 from ..sim.seeds import TRAINING_SEEDS
 from .config import LossConfig, ModelConfig, PrepareConfig
 from .data import FACTORIES, PairFactory, build_cache, load_example, threedmatch_factory
+from .resume import ResumeMode, will_resume
 from .train import TrainConfig, train
 
 log = logging.getLogger(__name__)
@@ -31,9 +32,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
-    p.add_argument("--max-minutes", type=float, default=None, help="wall-clock budget")
+    p.add_argument("--hours", type=float, default=None,
+                   help="wall-clock budget of this run: stop after the current step, validate and log the partial "
+                        "epoch, save last.pt")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps in this run (all epochs)")
+    p.add_argument("--checkpoint-every", type=int, default=50,
+                   help="also write last.pt every N steps (0: only at epoch ends and stops)")
     p.add_argument("--max-iters-per-epoch", type=int, default=None)
-    p.add_argument("--no-resume", action="store_true", help="start over even if last.pt exists")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true",
+                   help="resume from OUT/last.pt, an error if there is none (without either flag a run resumes "
+                        "whenever last.pt exists)")
+    g.add_argument("--no-resume", action="store_true", help="start over even if last.pt exists")
     p.add_argument("--cache-only", action="store_true", help="build the cache and stop")
     p.add_argument("--export", help="after training copy best.pt's weights to this path (e.g. fflogo_core/weights/ff_geotr.pt)")
     p.add_argument("--no-progress", action="store_true")
@@ -48,10 +58,16 @@ def _factory(args: argparse.Namespace) -> PairFactory:
     return FACTORIES[args.data]
 
 
+def resume_mode(args: argparse.Namespace) -> ResumeMode:
+    """--resume: must resume; --no-resume: start over; neither: resume when last.pt exists."""
+    return "require" if args.resume else "never" if args.no_resume else "auto"
+
+
 def run(args: argparse.Namespace) -> int:
     """Build/refresh the cache, split off the held-out family, train, optionally export the best weights."""
     if args.num_train > VAL_SEED_BASE or VAL_SEED_BASE + args.num_val > TRAINING_SEEDS.stop:
         raise ValueError("training and validation seeds must stay inside the training range 0..99_999")
+    will_resume(Path(args.out) / "last.pt", resume_mode(args))  # a missing last.pt fails before the cache is built
     prep, loss = PrepareConfig(), LossConfig()
     factory = _factory(args)
     cache = Path(args.cache) / (f"{args.data}_v{prep.voxel_size:g}" + ("_fe" if prep.frontend else ""))
@@ -70,9 +86,10 @@ def run(args: argparse.Namespace) -> int:
     if not train_paths:
         raise ValueError("no training pairs")
     cfg = TrainConfig(out_dir=args.out, epochs=args.epochs, lr=args.lr, lr_gamma=args.lr_gamma, seed=args.seed,
-                      device=args.device, threads=args.threads, max_minutes=args.max_minutes,
-                      max_iters_per_epoch=args.max_iters_per_epoch, model=ModelConfig(), prepare=prep, loss=loss)
-    stats = train(cfg, train_paths, val_paths, heldout, resume=not args.no_resume, progress=progress)
+                      device=args.device, threads=args.threads, hours=args.hours, max_steps=args.max_steps,
+                      checkpoint_every=args.checkpoint_every, max_iters_per_epoch=args.max_iters_per_epoch,
+                      model=ModelConfig(), prepare=prep, loss=loss)
+    stats = train(cfg, train_paths, val_paths, heldout, resume_mode(args), progress=progress)
     print(json.dumps({k: float(v) for k, v in stats.items()}))
     if args.export:
         from .weights import export_weights

@@ -1,7 +1,6 @@
-"""Training loop: Adam + exponential decay, resumable checkpoints, CSV log, PNG curves, validation each epoch."""
+"""Training loop: Adam + exponential decay, step-exact resumable checkpoints, CSV log, PNG curves, validation."""
 from __future__ import annotations
 
-import csv
 import logging
 import random
 import time
@@ -17,12 +16,13 @@ from .data import Example, load_example
 from .evaluate import match_metrics
 from .loss import pair_loss
 from .model import FFNet
+from .resume import (CSV_FIELDS, LoopState, ResumeMode, preserved_rng, read_log, resume_or_start, save_last,
+                     start_log, write_row)
 from .weights import save_weights
 
 log = logging.getLogger(__name__)
 
-CSV_FIELDS = ["epoch", "iters", "lr", "train_loss", "train_sp", "train_fine", "val_loss", "val_ir", "val_rr",
-              "heldout_ir", "heldout_rr", "wall_s"]
+VAL_FIELDS = ("val_loss", "val_ir", "val_rr", "heldout_ir", "heldout_rr")
 
 
 @dataclass
@@ -38,7 +38,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     threads: int = 2
-    max_minutes: float | None = None  # wall-clock budget; the epoch in progress is cut short and validated
+    hours: float | None = None  # wall-clock budget of this run: stop after the step that passes it
+    max_steps: int | None = None  # optimiser steps of this run, all epochs together
+    checkpoint_every: int = 50  # also write last.pt every N global steps (0: only at epoch ends and stops)
     max_iters_per_epoch: int | None = None
     val_ransac: bool = True
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -84,12 +86,11 @@ def plot_curves(csv_path: Path, png_path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with open(csv_path) as fh:
-        rows = list(csv.DictReader(fh))
+    rows = read_log(csv_path)
     if not rows:
         return
     ep = [int(r["epoch"]) for r in rows]
-    col = {k: [float(r[k]) for r in rows] for k in CSV_FIELDS[3:-1]}
+    col = {k: [float(r[k]) for r in rows] for k in CSV_FIELDS[4:-1]}
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     for k in ("train_loss", "train_sp", "train_fine", "val_loss"):
         a.plot(ep, col[k], label=k)
@@ -102,9 +103,129 @@ def plot_curves(csv_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
-def train(cfg: TrainConfig, train_paths: list[Path], val_paths: list[Path], heldout: str | None = None,
-          resume: bool = True, progress: bool = True) -> dict[str, float]:
-    """Train; every epoch writes last.pt, best.pt (by val recall, then loss), log.csv and curves.png."""
+def epoch_order(cfg: TrainConfig, epoch: int, n_train: int) -> list[int]:
+    """The epoch's permutation of the training pairs (seeded by cfg.seed + epoch), cut to max_iters_per_epoch."""
+    order = np.random.default_rng(cfg.seed + epoch).permutation(n_train)
+    return [int(i) for i in order[: cfg.max_iters_per_epoch or None]]
+
+
+def train_step(net: FFNet, opt: torch.optim.Optimizer, ex: Example, cfg: TrainConfig,
+               gen: torch.Generator) -> tuple[float, float, float]:
+    """One optimiser step on one pair; (loss, superpoint loss, fine loss)."""
+    s, t, T, ov = ex.tensors(cfg.device)
+    sp, fine = pair_loss(net(s, t), s["points"], t["points"], T, ov, cfg.prepare.voxel_size, cfg.loss, gen)
+    loss = sp + cfg.loss.fine_weight * fine
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+    opt.step()
+    return loss.item(), sp.item(), fine.item()
+
+
+def stop_reason(cfg: TrainConfig, steps: int, elapsed_s: float) -> str | None:
+    """Why this run stops after its current step (max_steps or the hours budget), None to go on."""
+    if cfg.max_steps is not None and steps >= cfg.max_steps:
+        return f"{steps} steps (--max-steps)"
+    if cfg.hours is not None and elapsed_s > 3600.0 * cfg.hours:
+        return f"time budget of {cfg.hours:g} h"
+    return None
+
+
+def periodic(cfg: TrainConfig, state: LoopState) -> bool:
+    """Whether the step just done is due a --checkpoint-every save."""
+    return bool(cfg.checkpoint_every) and state.global_step % cfg.checkpoint_every == 0
+
+
+def epoch_stats(state: LoopState, lr: float, val: dict[str, float], wall_s: float) -> dict[str, float]:
+    """The log row of the epoch in progress (or just completed)."""
+    n = max(state.pos, 1)
+    return {"epoch": state.epoch, "iters": state.pos, "global_step": state.global_step, "lr": float(lr),
+            "train_loss": state.sums[0] / n, "train_sp": state.sums[1] / n, "train_fine": state.sums[2] / n,
+            **{k: float(v) for k, v in val.items()}, "wall_s": float(wall_s)}
+
+
+def update_best(out: Path, net: FFNet, state: LoopState, stats: dict[str, float]) -> None:
+    """Write best.pt (weights only) when validation improved: higher val recall, then lower val loss."""
+    score = (float(np.nan_to_num(stats["val_rr"], nan=-1.0)), stats["val_loss"])
+    if score[0] > state.best[0] or (score[0] == state.best[0] and score[1] < state.best[1]):
+        state.best = score
+        save_weights(out / "best.pt", net, epoch=state.epoch, global_step=state.global_step, metrics=stats)
+
+
+@dataclass
+class Session:
+    """One call of train(): what it trains and checkpoints, and its own step count and start time."""
+
+    cfg: TrainConfig
+    net: FFNet
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LRScheduler
+    state: LoopState
+    train_paths: list[Path]
+    val: list[Example]
+    heldout: str | None
+    stats: dict[str, float]  # the latest log row
+    steps: int = 0
+    t0: float = field(default_factory=time.time)
+
+    @property
+    def out(self) -> Path:
+        """The run folder."""
+        return Path(self.cfg.out_dir)
+
+    def save(self) -> None:
+        """last.pt of the current state."""
+        save_last(self.out / "last.pt", self.net, self.opt, self.sched, self.state, self.state.wall_s + self.elapsed(),
+                  [p.name for p in self.train_paths], self.stats)
+
+    def elapsed(self) -> float:
+        """Seconds since this run started."""
+        return time.time() - self.t0
+
+    def train_epoch(self, progress: bool) -> str | None:
+        """Steps of the epoch in progress until it ends or this run must stop; the reason to stop, if any."""
+        cfg, st = self.cfg, self.state
+        st.order = st.order or epoch_order(cfg, st.epoch, len(self.train_paths))
+        self.net.train()
+        bar = tqdm(total=len(st.order), initial=st.pos, desc=f"epoch {st.epoch}", disable=not progress, mininterval=5.0)
+        stop = None  # checked after each step: every run makes at least one
+        while st.pos < len(st.order) and stop is None:
+            ex = load_example(self.train_paths[st.order[st.pos]])
+            st.advance(train_step(self.net, self.opt, ex, cfg, st.generator))
+            self.steps += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{st.sums[0] / st.pos:.3f}")
+            stop = stop_reason(cfg, self.steps, self.elapsed())
+            if stop is None and st.pos < len(st.order) and periodic(cfg, st):
+                self.save()
+        bar.close()
+        return stop
+
+    def end_epoch(self) -> None:
+        """After a completed or stopped epoch: scheduler (completed only), validation, log row, best.pt, last.pt."""
+        st = self.state
+        complete = st.pos == len(st.order)
+        lr = self.opt.param_groups[0]["lr"]
+        if complete:
+            self.sched.step()
+        v = dict.fromkeys(VAL_FIELDS, float("nan"))
+        if self.val:
+            with preserved_rng():  # validating, or not, never changes the training's random draws
+                v = validate(self.net, self.val, self.cfg, self.heldout)
+        self.stats = epoch_stats(st, lr, v, st.wall_s + self.elapsed())
+        write_row(self.out / "log.csv", self.stats)
+        update_best(self.out, self.net, st, self.stats)
+        if complete:
+            st.next_epoch()
+        self.save()
+        plot_curves(self.out / "log.csv", self.out / "curves.png")
+        log.info("epoch %d%s: %s", self.stats["epoch"], "" if complete else " (partial)",
+                 {k: round(float(x), 4) for k, x in self.stats.items()})
+
+
+def open_session(cfg: TrainConfig, train_paths: list[Path], val_paths: list[Path], heldout: str | None,
+                 resume: ResumeMode) -> Session:
+    """Seeded fresh network, optimiser and scheduler, then last.pt's state when resuming; log.csv trimmed or started."""
     torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     out = Path(cfg.out_dir)
@@ -112,65 +233,21 @@ def train(cfg: TrainConfig, train_paths: list[Path], val_paths: list[Path], held
     net = FFNet(cfg.model, cfg.prepare).to(cfg.device)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_gamma)
-    start_epoch, best = 0, (-1.0, float("inf"))
-    last = out / "last.pt"
-    if resume and last.exists():
-        ckpt = torch.load(last, map_location=cfg.device, weights_only=False)
-        net.load_state_dict(ckpt["state_dict"])
-        opt.load_state_dict(ckpt["optimizer"])
-        sched.load_state_dict(ckpt["scheduler"])
-        start_epoch, best = ckpt["epoch"] + 1, tuple(ckpt["best"])
-        torch.set_rng_state(ckpt["torch_rng"].cpu())
-        log.info("resumed from %s at epoch %d", last, start_epoch)
-    csv_path = out / "log.csv"
-    if start_epoch == 0 or not csv_path.exists():
-        with open(csv_path, "w", newline="") as fh:
-            csv.writer(fh).writerow(CSV_FIELDS)
+    restored = resume_or_start(out / "last.pt", resume, net, opt, sched, [p.name for p in train_paths])
+    state, stats = restored or (LoopState(generator=torch.Generator().manual_seed(cfg.seed)), {})
+    start_log(out / "log.csv", state.global_step if restored else None)
     (out / "config.txt").write_text(repr(asdict(cfg)) + "\n")
-    val = [load_example(p) for p in val_paths]
-    t0 = time.time()
-    deadline = t0 + 60 * cfg.max_minutes if cfg.max_minutes else None
-    stats: dict[str, float] = {}
-    for epoch in range(start_epoch, cfg.epochs):
-        net.train()
-        order = np.random.default_rng(cfg.seed + epoch).permutation(len(train_paths))
-        if cfg.max_iters_per_epoch:
-            order = order[: cfg.max_iters_per_epoch]
-        sums, n = np.zeros(3), 0
-        bar = tqdm(order, desc=f"epoch {epoch}", disable=not progress, mininterval=5.0)
-        for i in bar:
-            s, t, T, ov = load_example(train_paths[i]).tensors(cfg.device)
-            sp, fine = pair_loss(net(s, t), s["points"], t["points"], T, ov, cfg.prepare.voxel_size, cfg.loss)
-            loss = sp + cfg.loss.fine_weight * fine
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
-            opt.step()
-            sums += [loss.item(), sp.item(), fine.item()]
-            n += 1
-            bar.set_postfix(loss=f"{sums[0] / n:.3f}")
-            if deadline and time.time() > deadline:
-                break
-        lr = opt.param_groups[0]["lr"]
-        sched.step()
-        v = validate(net, val, cfg, heldout) if val else {"val_loss": float("nan"), "val_ir": float("nan"),
-                                                           "val_rr": float("nan"), "heldout_ir": float("nan"),
-                                                           "heldout_rr": float("nan")}
-        stats = {"epoch": epoch, "iters": n, "lr": lr, "train_loss": sums[0] / max(n, 1),
-                 "train_sp": sums[1] / max(n, 1), "train_fine": sums[2] / max(n, 1), **v,
-                 "wall_s": time.time() - t0}
-        stats = {k: (int(x) if k in ("epoch", "iters") else float(x)) for k, x in stats.items()}
-        with open(csv_path, "a", newline="") as fh:
-            csv.writer(fh).writerow([f"{stats[k]:.6g}" if isinstance(stats[k], float) else stats[k] for k in CSV_FIELDS])
-        score = (np.nan_to_num(v["val_rr"], nan=-1.0), v["val_loss"])
-        if score[0] > best[0] or (score[0] == best[0] and score[1] < best[1]):
-            best = (float(score[0]), float(score[1]))
-            save_weights(out / "best.pt", net, epoch=epoch, metrics=stats)
-        save_weights(last, net, epoch=epoch, optimizer=opt.state_dict(), scheduler=sched.state_dict(),
-                     best=list(best), torch_rng=torch.get_rng_state(), metrics=stats)
-        plot_curves(csv_path, out / "curves.png")
-        log.info("epoch %d: %s", epoch, {k: round(float(x), 4) for k, x in stats.items()})
-        if deadline and time.time() > deadline:
-            log.info("time budget of %.1f min reached after epoch %d", cfg.max_minutes, epoch)
+    return Session(cfg, net, opt, sched, state, train_paths, [load_example(p) for p in val_paths], heldout, stats)
+
+
+def train(cfg: TrainConfig, train_paths: list[Path], val_paths: list[Path], heldout: str | None = None,
+          resume: ResumeMode = "auto", progress: bool = True) -> dict[str, float]:
+    """Train up to cfg.epochs, resumable at step granularity (resume.py: last.pt and the log.csv rule); last row."""
+    sess = open_session(cfg, train_paths, val_paths, heldout, resume)
+    while sess.state.epoch < cfg.epochs:
+        stop = sess.train_epoch(progress)
+        sess.end_epoch()
+        if stop:
+            log.info("stopping after global step %d: %s", sess.state.global_step, stop)
             break
-    return stats
+    return sess.stats
