@@ -13,7 +13,7 @@ from .seeds import DEMO_SEED
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register the `simulate map|pairs|bag|figure` sub-commands."""
+    """Register the `simulate map|pairs|bag|calibrate|figure` sub-commands."""
     sub = parser.add_subparsers(dest="sim_command", required=True)
     m = sub.add_parser("map", help="prebuilt LiDAR map of one site (binary PCD + PLY)")
     m.add_argument("--seed", type=int, required=True)
@@ -50,6 +50,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="also record wheel odometry (/odom and odom -> base_link on /tf; drift 2-5 %%, slip)")
     b.add_argument("--map-ply", action="store_true", help="also write map.ply")
     b.add_argument("--no-compress", action="store_true")
+
+    c = sub.add_parser("calibrate", help="stereo realism: view statistics of simulated KITTI-rig frames against kitti_sl_dev")
+    c.add_argument("--real", type=Path, default=Path("../shared/data/real/kitti_sl_dev"), help="KITTI-SL root")
+    c.add_argument("--frames", type=int, default=17, help="simulated street frames per model")
+    c.add_argument("--png", type=Path, default=Path("docs/img/stereo_calibration.png"))
+    c.add_argument("--json", type=Path, default=None, help="also write the numbers here")
 
     f = sub.add_parser("figure", help="PNG of a bag's site: map from above, trajectory, one stereo frame")
     f.add_argument("--demo", type=Path, default=Path("bags/demo"), help="folder holding map.pcd and <name>.json")
@@ -106,6 +112,30 @@ def _run_bag(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_calibrate(args: argparse.Namespace) -> int:
+    from .calibrate import CalibrationConfig, analytic_kitti, figure, real_views, sim_views, summarise, table
+    from .stereo import stereo_preset
+
+    cfg = CalibrationConfig(frames=args.frames)
+    if not args.real.is_dir():
+        raise FileNotFoundError(f"no KITTI-SL folder at {args.real} (pass --real)")
+    real = real_views(args.real)
+    models = {"matcher": stereo_preset("kitti"), "analytic": analytic_kitti()}
+    matcher = models["matcher"]
+    results = {"real": summarise(real, matcher, cfg)}
+    examples = {"real": real[0]}
+    for name, stereo in models.items():
+        with _bar(cfg.frames, f"{name} frames") as bar:
+            views = sim_views(stereo, cfg, bar.update)
+        results[name] = summarise(views, stereo, cfg)
+        examples[name] = views[0]
+    print(table(results, cfg))
+    print(figure(results, examples, cfg, args.png))
+    if args.json:
+        args.json.write_text(json.dumps({k: v.tolist() for k, v in results.items()} | {"bins": list(cfg.bins)}, indent=1))
+    return 0
+
+
 def _run_figure(args: argparse.Namespace) -> int:
     from .figure import site_figure
 
@@ -115,4 +145,4 @@ def _run_figure(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Dispatch to the chosen simulate sub-command."""
-    return {"map": _run_map, "pairs": _run_pairs, "bag": _run_bag, "figure": _run_figure}[args.sim_command](args)
+    return {"map": _run_map, "pairs": _run_pairs, "bag": _run_bag, "figure": _run_figure, "calibrate": _run_calibrate}[args.sim_command](args)

@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 
 log = logging.getLogger(__name__)
 
-FAMILIES: tuple[str, ...] = ("rooms", "corridors", "halls", "warehouse")
+FAMILIES: tuple[str, ...] = ("rooms", "corridors", "halls", "warehouse")  # indoor: drawn from the seed
+OUTDOOR_FAMILIES: tuple[str, ...] = ("street",)  # asked for by name only (seed -> family mapping unchanged)
 GRID_RES = 0.1  # metres per free-space grid cell
 ROBOT_BAND = (0.03, 1.3)  # z-range that blocks the robot
 
@@ -523,8 +524,99 @@ def _warehouse(b: _Builder, W: float, D: float) -> float:
     return H
 
 
-_FAMILY_FN = {"rooms": _rooms, "corridors": _corridors, "halls": _halls, "warehouse": _warehouse}
-_SIZE_RANGE = {"rooms": (10.0, 30.0), "corridors": (15.0, 50.0), "halls": (12.0, 50.0), "warehouse": (12.0, 40.0)}
+# ----------------------------------------------------------------------------------------------- outdoor
+
+def _car(b: _Builder, x: float, y: float, yaw: float) -> None:
+    """A parked car: body, cabin with dark texture-less windows, four wheels."""
+    rng = b.rng
+    L, Wd = rng.uniform(3.8, 4.8), rng.uniform(1.7, 1.9)
+    col = b.color()
+    c, s = np.cos(yaw), np.sin(yaw)
+    b.box((x, y, 0.65), (L, Wd, 0.7), yaw, color=col, p_flat=0.6)
+    dx = rng.uniform(-0.3, 0.1) * L
+    b.box((x + c * dx, y + s * dx, 1.25), (L * 0.5, Wd * 0.9, 0.5), yaw, color=(0.12, 0.13, 0.15), textureless=True)
+    for sx in (-0.32, 0.32):
+        for sy in (-0.5, 0.5):
+            wx, wy = x + c * sx * L - s * sy * Wd, y + s * sx * L + c * sy * Wd
+            b.cylinder((wx, wy, 0.32), 0.32, 0.22, axis="y" if abs(c) > 0.7 else "x", color=(0.08, 0.08, 0.08))
+
+
+def _tree(b: _Builder, x: float, y: float) -> None:
+    """A tree: trunk and a canopy of randomly rotated leaf clumps (strongly textured)."""
+    rng = b.rng
+    h = rng.uniform(2.0, 3.5)
+    b.cylinder((x, y, h / 2), rng.uniform(0.12, 0.3), h, color=b.color((0.35, 0.25, 0.15), 0.08), textureless=False)
+    for _ in range(int(rng.integers(3, 7))):
+        sz = rng.uniform(1.0, 2.6, 3)
+        R = Rotation.from_euler("xyz", rng.uniform(-0.6, 0.6, 3)).as_matrix()
+        q = (x + rng.normal(0, 0.6), y + rng.normal(0, 0.6), h + rng.uniform(0.3, 2.0))
+        b.box(q, sz, R=R, color=b.color((0.25, 0.45, 0.2), 0.12), textureless=False, obstacle=False)
+
+
+def _facade(b: _Builder, x0: float, x1: float, y: float, side: int, depth: float) -> float:
+    """Buildings along one side of the street between x0 and x1 with their front at y; returns the tallest height."""
+    rng = b.rng
+    tallest, x = 0.0, x0
+    while x < x1 - 2.0:
+        w = min(rng.uniform(6.0, 20.0), x1 - x)
+        if rng.random() < 0.15:  # an alley or a yard
+            x += rng.uniform(3.0, 8.0)
+            continue
+        h, setback = rng.uniform(5.0, 18.0), rng.uniform(0.0, 1.5)
+        front = y - side * setback
+        b.box((x + w / 2, front - side * depth / 2, h / 2), (w, depth, h), color=b.color(), p_flat=0.25)
+        tallest = max(tallest, h)
+        floors = int(h // 3.0)
+        cols = max(1, int(w // rng.uniform(2.0, 3.5)))
+        ww, wh = rng.uniform(0.8, 1.6), rng.uniform(1.0, 1.8)
+        for f in range(floors):
+            for k in range(cols):
+                if rng.random() < 0.85:
+                    cx = x + (k + 0.5) * w / cols
+                    b.box((cx, front + side * 0.02, 1.0 + f * 3.0 + wh / 2), (ww, 0.06, wh),
+                          color=(0.1, 0.12, 0.15), textureless=True, obstacle=False)
+        x += w + rng.uniform(0.0, 1.0)
+    return tallest
+
+
+def _street(b: _Builder, W: float, D: float) -> float:
+    """A street (KITTI-like): road with markings, curbs, sidewalks, facades, parked cars, poles, trees."""
+    rng = b.rng
+    L = W
+    road = rng.uniform(6.0, 10.0)
+    walk = rng.uniform(2.0, 4.0)
+    cy = D / 2
+    b.box((L / 2, cy, -0.05), (L + 0.4, road, 0.1), color=b.color((0.32, 0.32, 0.33), 0.05), textureless=False)
+    for x in np.arange(rng.uniform(0, 3), L - 3, 9.0):  # dashed centre line
+        b.box((x + 1.5, cy, 0.002), (3.0, 0.15, 0.01), color=(0.9, 0.9, 0.88), textureless=True, obstacle=False)
+    tallest = 0.0
+    for side in (-1, 1):
+        edge = cy + side * road / 2
+        b.box((L / 2, edge + side * walk / 2, 0.06), (L + 0.4, walk, 0.12), color=b.color((0.55, 0.55, 0.52), 0.08),
+              textureless=False, obstacle=False)
+        b.box((L / 2, edge + side * 0.08, 0.07), (L + 0.4, 0.16, 0.14), color=(0.7, 0.7, 0.68), obstacle=False)
+        depth = float(np.clip(D / 2 - road / 2 - walk, 3.0, 12.0))
+        tallest = max(tallest, _facade(b, 0.0, L, edge + side * walk, side, depth))
+        x = rng.uniform(1.0, 6.0)
+        while x < L - 3.0:  # parked cars
+            if rng.random() < 0.6:
+                _car(b, x, edge - side * rng.uniform(1.0, 1.3), rng.normal(0.0, 0.05))
+            x += rng.uniform(5.0, 9.0)
+        for x in np.arange(rng.uniform(2, 10), L - 2, rng.uniform(10.0, 25.0)):  # poles and signs
+            px, py = x, edge + side * rng.uniform(0.4, 0.8)
+            h = rng.uniform(3.0, 8.0)
+            b.cylinder((px, py, h / 2), rng.uniform(0.05, 0.14), h, color=b.color((0.4, 0.4, 0.42), 0.1), textureless=False)
+            if rng.random() < 0.4:
+                b.box((px, py, h - 0.5), (0.05, rng.uniform(0.5, 1.0), rng.uniform(0.5, 1.0)), color=b.color(), obstacle=False)
+        for x in np.arange(rng.uniform(3, 12), L - 3, rng.uniform(7.0, 16.0)):  # trees on the sidewalk
+            if rng.random() < 0.7:
+                _tree(b, x, edge + side * (walk - rng.uniform(0.6, 1.2)))
+    return max(tallest, 6.0) + 4.0
+
+
+_FAMILY_FN = {"street": _street, "rooms": _rooms, "corridors": _corridors, "halls": _halls, "warehouse": _warehouse}
+_ASPECT = {"street": 2.0}  # length / width: a street is long (a KITTI view reaches 40 m)
+_SIZE_RANGE = {"street": (25.0, 50.0), "rooms": (10.0, 30.0), "corridors": (15.0, 50.0), "halls": (12.0, 50.0), "warehouse": (12.0, 40.0)}
 
 
 # ----------------------------------------------------------------------------------------------- free space
@@ -570,11 +662,12 @@ def generate_scene(seed: int, family: str | None = None, cfg: SceneConfig | None
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7]))
     family = family or FAMILIES[int(rng.integers(len(FAMILIES)))]
     if family not in _FAMILY_FN:
-        raise ValueError(f"unknown scene family {family!r}; choose from {FAMILIES}")
+        raise ValueError(f"unknown scene family {family!r}; choose from {FAMILIES + OUTDOOR_FAMILIES}")
     lo, hi = _SIZE_RANGE[family]
     hi = min(hi, cfg.max_size)
     lo = min(max(lo, cfg.min_size), hi)
     W, D = rng.uniform(lo, hi), rng.uniform(lo, hi)
+    W *= _ASPECT.get(family, 1.0)
     b = _Builder(rng, cfg)
     H = _FAMILY_FN[family](b, W, D)
     mesh, flat, colors = b.mesh()

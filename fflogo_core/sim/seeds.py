@@ -12,3 +12,4 @@ def check_seed(seed: int, allowed: range) -> int:
     if int(seed) not in allowed:
         raise ValueError(f"seed {seed} outside the allowed range [{allowed.start}, {allowed.stop})")
     return int(seed)
+CALIBRATION_SEEDS = range(4_000_000, 4_100_000)  # street scenes of the stereo realism check

@@ -1,20 +1,43 @@
-"""Stereo depth-camera model: pinhole rays, depth from noisy quantised disparity, flying pixels and holes."""
+"""Stereo camera models: analytic (noisy quantised disparity, flying pixels, holes) or matcher (rendered pair + SGBM)."""
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
 from .scenes import Scene
+from .texture import TextureConfig
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
-class StereoConfig:
-    """Stereo camera parameters; disparity is matched at `native_width` columns, output at width x height."""
+class MatcherConfig:
+    """OpenCV StereoSGBM settings of the matcher model (P1/P2 are multiplied by channels x block_size^2)."""
 
+    num_disparities: int = 128
+    block_size: int = 5
+    p1: int = 8
+    p2: int = 32
+    uniqueness: int = 10
+    speckle_window: int = 100
+    speckle_range: int = 2
+    disp12_max_diff: int = 1
+    pre_filter_cap: int = 63
+    mode: Literal["sgbm", "sgbm_3way", "hh"] = "sgbm_3way"
+    # drop matches where the left image's mean |horizontal gradient| over the block is below this many gray levels
+    # (the texture-confidence filter of camera SDKs; 0 keeps everything SGBM returns)
+    texture_threshold: float = 1.6
+    texture: TextureConfig = field(default_factory=TextureConfig)
+
+
+@dataclass
+class StereoConfig:
+    """Stereo camera parameters. Analytic model: disparity noise at `native_width` columns; matcher: SGBM at width."""
+
+    model: Literal["analytic", "matcher"] = "analytic"
     width: int = 320
     height: int = 240
     hfov_deg: float = 87.0
@@ -31,6 +54,7 @@ class StereoConfig:
     blob_radius: tuple[float, float] = (0.02, 0.07)  # as a share of the image width
     occlusion: bool = True  # invalidate pixels the right camera cannot see
     rgb: bool = True
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
 
     @property
     def focal(self) -> float:
@@ -129,7 +153,16 @@ def _colours(scene: Scene, tri: np.ndarray, normals: np.ndarray, hits: np.ndarra
 
 
 def capture(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, rng: np.random.Generator) -> StereoFrame:
-    """Render one stereo frame from the left camera at T_map_camera (optical frame: z forward, x right, y down)."""
+    """One stereo frame of cfg.model from the left camera at T_map_camera (optical frame: z forward, x right, y down)."""
+    if cfg.model == "matcher":
+        from .matcher import capture_matcher  # the matcher imports this module
+
+        return capture_matcher(scene, T_map_camera, cfg, rng)
+    return capture_analytic(scene, T_map_camera, cfg, rng)
+
+
+def capture_analytic(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, rng: np.random.Generator) -> StereoFrame:
+    """The analytic model: true depth through disparity noise and quantisation, flying pixels, holes, occlusion."""
     H, W = cfg.height, cfg.width
     rays = pixel_rays(cfg).reshape(-1, 3)
     norm = np.linalg.norm(rays, axis=1)
@@ -165,3 +198,22 @@ def capture(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, rng: np.r
         rgb = _colours(scene, tri, normals, hits, dirs).astype(np.float32).reshape(H, W, 3)
     log.debug("stereo frame: %d of %d pixels valid", int(valid.sum()), H * W)
     return StereoFrame(points=pts, rgb=rgb, true_depth=z_true.reshape(H, W))
+
+
+STEREO_PRESETS: dict[str, StereoConfig] = {
+    # ZED-like 0.12 m rigs at their VGA and 720p modes, matched by SGBM like a host-side driver would
+    "zed-vga": StereoConfig(model="matcher", width=672, height=376, hfov_deg=90.0, baseline=0.12, max_range=15.0,
+                            matcher=MatcherConfig(num_disparities=64)),
+    "zed-hd720": StereoConfig(model="matcher", width=1280, height=720, hfov_deg=90.0, baseline=0.12, max_range=20.0,
+                              matcher=MatcherConfig(num_disparities=128)),
+    # the KITTI rig (f = 721.5 px at 1242 columns, 0.54 m), with the SGBM settings of kitti_sl_dev
+    "kitti": StereoConfig(model="matcher", width=1242, height=375, hfov_deg=81.4, baseline=0.54, min_range=1.0,
+                          max_range=40.0, matcher=MatcherConfig(num_disparities=128, block_size=5)),
+}
+
+
+def stereo_preset(name: str, **overrides) -> StereoConfig:
+    """A copy of a named camera preset, with fields overridden."""
+    if name not in STEREO_PRESETS:
+        raise ValueError(f"unknown stereo preset {name!r}; choose from {sorted(STEREO_PRESETS)}")
+    return replace(STEREO_PRESETS[name], **overrides)

@@ -1,0 +1,68 @@
+"""Matcher stereo model: render the rectified left/right images by ray casting, match them with OpenCV StereoSGBM."""
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+
+from .scenes import Scene
+from .stereo import MatcherConfig, StereoConfig, StereoFrame, pixel_rays
+from .texture import expose, exposure_gain, shade
+
+log = logging.getLogger(__name__)
+
+_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "hh": cv2.STEREO_SGBM_MODE_HH}
+
+
+def render(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Radiance of one camera: gray (H,W), rgb (H,W,3) and the noise-free optical depth z (H,W, inf on miss)."""
+    rays = pixel_rays(cfg).reshape(-1, 3)
+    norm = np.linalg.norm(rays, axis=1)
+    dirs = (rays / norm[:, None]) @ T_map_camera[:3, :3].T
+    o = T_map_camera[:3, 3]
+    t, tri, normals = scene.cast(np.broadcast_to(o, dirs.shape), dirs)
+    z = t / norm
+    hits = o + dirs * np.where(np.isfinite(t), t, 0.0)[:, None]
+    gray, rgb = shade(scene, tri, hits, normals, dirs, z, cfg.focal, cfg.matcher.texture)
+    H, W = cfg.height, cfg.width
+    return gray.reshape(H, W), rgb.reshape(H, W, 3), z.reshape(H, W)
+
+
+def sgbm(left: np.ndarray, right: np.ndarray, m: MatcherConfig) -> np.ndarray:
+    """Disparity in pixels (float32, NaN where OpenCV found no match) of a rectified 8-bit pair."""
+    cn = 1 if left.ndim == 2 else left.shape[2]
+    matcher = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=m.num_disparities, blockSize=m.block_size,
+        P1=m.p1 * cn * m.block_size ** 2, P2=m.p2 * cn * m.block_size ** 2, disp12MaxDiff=m.disp12_max_diff,
+        preFilterCap=m.pre_filter_cap, uniquenessRatio=m.uniqueness, speckleWindowSize=m.speckle_window,
+        speckleRange=m.speckle_range, mode=_MODES[m.mode])
+    raw = matcher.compute(left, right)  # int16, 4 fractional bits; invalid = minDisparity - 1 (scaled)
+    disp = raw.astype(np.float32) / 16.0
+    disp[raw <= 0] = np.nan
+    if m.texture_threshold > 0:
+        disp[texture_energy(left, m.block_size) < m.texture_threshold] = np.nan
+    return disp
+
+
+def texture_energy(image: np.ndarray, block: int) -> np.ndarray:
+    """Mean absolute horizontal gradient (gray levels per pixel) over a block x block window."""
+    grad = np.abs(cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=1)) * 0.5
+    return cv2.blur(grad, (block, block))
+
+
+def capture_matcher(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, rng: np.random.Generator) -> StereoFrame:
+    """One stereo frame of the matcher model: render both views, add sensor noise, SGBM, disparity -> points."""
+    gray_l, rgb_l, z_true = render(scene, T_map_camera, cfg)
+    T_right = T_map_camera.copy()
+    T_right[:3, 3] = T_map_camera[:3, 3] + T_map_camera[:3, 0] * cfg.baseline
+    gray_r, _, _ = render(scene, T_right, cfg)
+    tex = cfg.matcher.texture
+    gain = exposure_gain(gray_l, tex)
+    disp = sgbm(expose(gray_l, gain, tex, rng), expose(gray_r, gain, tex, rng), cfg.matcher)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = cfg.focal * cfg.baseline / disp
+    valid = np.isfinite(z) & (z >= cfg.min_range) & (z <= cfg.max_range)
+    pts = np.where(valid[..., None], pixel_rays(cfg) * np.where(valid, z, 0.0)[..., None], np.nan).astype(np.float32)
+    log.debug("matcher stereo frame: %d of %d pixels valid", int(valid.sum()), valid.size)
+    return StereoFrame(points=pts, rgb=rgb_l if cfg.rgb else None, true_depth=z_true)

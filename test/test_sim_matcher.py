@@ -1,0 +1,97 @@
+"""Matcher stereo model (rendered pair + OpenCV SGBM), camera presets, the street family and the realism statistics."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from fflogo_core.sim.calibrate import CalibrationConfig, View, view_statistics
+from fflogo_core.sim.scenes import FAMILIES, generate_scene, scene_from_mesh
+from fflogo_core.sim.stereo import STEREO_PRESETS, MatcherConfig, StereoConfig, capture, capture_analytic, stereo_preset
+
+SMALL = StereoConfig(model="matcher", width=160, height=120, hfov_deg=60.0, baseline=0.12, max_range=12.0,
+                     matcher=MatcherConfig(num_disparities=16, block_size=5))
+
+
+def _wall(distance: float, textureless: bool = False):
+    """A large wall facing a camera at the origin looking along +z."""
+    box = o3d.geometry.TriangleMesh.create_box(40.0, 40.0, 0.1)
+    box.translate((-20.0, -20.0, distance))
+    return scene_from_mesh(box, np.full(len(box.triangles), textureless))
+
+
+def _right_of_band(frame, cfg: StereoConfig) -> np.ndarray:
+    """Pixels SGBM can match at all (right of the num_disparities band at the left border)."""
+    mask = np.zeros(frame.valid.shape, dtype=bool)
+    mask[:, cfg.matcher.num_disparities:] = True
+    return mask
+
+
+def test_matcher_gives_depth_of_a_textured_plane_within_its_quantisation():
+    rng = np.random.default_rng(0)
+    for z in (2.0, 3.5):
+        f = capture(_wall(z), np.eye(4), SMALL, rng)
+        area = _right_of_band(f, SMALL)
+        assert f.valid[area].mean() > 0.8, f.valid[area].mean()
+        depth = f.points[..., 2][f.valid]
+        fb = SMALL.focal * SMALL.baseline
+        step = z * z / fb / 16.0  # depth of one 1/16-pixel disparity step
+        assert abs(np.median(depth) - z) < 4 * step, (np.median(depth), z, step)
+        assert np.mean(np.abs(depth - z) < z * z / fb * 0.5) > 0.9  # within half a pixel of disparity
+        assert not f.valid[:, : SMALL.matcher.num_disparities - 1].any()  # nothing where the matcher cannot look
+
+
+def test_matcher_finds_nothing_on_a_textureless_wall():
+    rng = np.random.default_rng(1)
+    f = capture(_wall(3.0, textureless=True), np.eye(4), SMALL, rng)
+    assert f.valid[_right_of_band(f, SMALL)].mean() < 0.1
+    assert np.isnan(f.points[~f.valid]).all()
+
+
+def test_default_capture_is_the_analytic_model_unchanged():
+    scene = _wall(3.0)
+    cfg = StereoConfig(width=64, height=48)
+    assert cfg.model == "analytic"
+    a = capture(scene, np.eye(4), cfg, np.random.default_rng(3))
+    b = capture_analytic(scene, np.eye(4), cfg, np.random.default_rng(3))
+    np.testing.assert_array_equal(a.points, b.points)
+
+
+def test_presets_and_an_unknown_preset():
+    k = stereo_preset("kitti")
+    assert (k.width, k.height, k.baseline, k.model) == (1242, 375, 0.54, "matcher")
+    assert abs(k.focal - 721.5) < 2.0
+    assert {"zed-vga", "zed-hd720", "kitti"} <= set(STEREO_PRESETS)
+    assert stereo_preset("zed-vga", max_range=5.0).max_range == 5.0
+    assert STEREO_PRESETS["zed-vga"].max_range != 5.0
+    with pytest.raises(ValueError, match="unknown stereo preset"):
+        stereo_preset("kinect")
+
+
+def test_street_family_is_asked_for_by_name_and_has_a_drivable_road():
+    assert "street" not in FAMILIES  # indoor seeds keep their families
+    s = generate_scene(4_000_000, "street")
+    assert s.family == "street"
+    length, width = s.bounds[1, :2] - s.bounds[0, :2]
+    assert length > 1.5 * width
+    assert s.free_grid.sum() * 0.01 > 0.3 * length * 6.0  # at least the road is free
+    assert s.textureless.any() and not s.textureless.all()
+
+
+def test_view_statistics_see_holes_error_and_density():
+    cfg = CalibrationConfig(bins=(3.0, 10.0, 20.0))
+    K = np.array([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]])
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-0.4, 0.4, (4000, 2))
+    z = rng.uniform(4.0, 18.0, 4000)
+    lidar = np.column_stack([xy * z[:, None], z])
+    full = view_statistics(View(lidar.copy(), lidar, "same"), K, (100, 100), cfg)
+    np.testing.assert_allclose(full[0], 0.0, atol=0.01)
+    assert (full[1] < 0.01).all() and (full[2] > 0.3).all()
+    near = lidar[lidar[:, 2] < 10.0]
+    half = view_statistics(View(near + [0.05, 0.0, 0.0], lidar, "near only"), K, (100, 100), cfg)
+    assert half[0, 0] < 0.05 and half[0, 1] > 0.9
+    assert abs(half[1, 0] - 0.05) < 0.02
+    assert np.isnan(half[1, 1]) and half[2, 1] == 0.0
