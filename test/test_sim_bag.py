@@ -80,3 +80,24 @@ def test_kidnapped_drive_is_reproducible(tmp_path):
     assert len(clouds) == 30 and clouds[0][1].shape == (36, 48, 4)
     other = write_drive(tmp_path / "c", 2_000_124, "kid", replace(cfg, kidnap_at=None))
     assert other["kidnap"] is None and (tmp_path / "c" / "map.pcd").is_file()
+
+
+def test_matcher_drive_is_reproducible_and_voxel_storage_shrinks_it(tmp_path):
+    from fflogo_core.sim.stereo import MatcherConfig
+
+    stereo = StereoConfig(model="matcher", width=96, height=72, matcher=MatcherConfig(num_disparities=16))
+    cfg = BagConfig(duration=0.5, rate=10.0, stereo=stereo, max_size=12.0, map_voxel=0.1, map_spacing=4.0)
+    write_drive(tmp_path / "a", 2_000_125, "m", cfg)
+    write_drive(tmp_path / "b", 2_000_125, "m", cfg)
+    assert _digest(tmp_path / "a") == _digest(tmp_path / "b")  # the matcher model is deterministic too
+    _, organised = read_drive(tmp_path / "a" / "m")
+    meta = write_drive(tmp_path / "c", 2_000_125, "m", replace(cfg, store_voxel=0.1))
+    assert meta["store_voxel"] == 0.1
+    _, voxels = read_drive(tmp_path / "c" / "m")
+    for (_, full), (_, small) in zip(organised, voxels):
+        assert full.shape == (72, 96, 4) and small.shape[0] == 1
+        valid = np.isfinite(full[..., :3]).all(axis=-1)
+        assert 0 < small.shape[1] < valid.sum()
+        assert np.isfinite(small[..., :3]).all()
+        lo, hi = full[valid][:, :3].min(0), full[valid][:, :3].max(0)
+        assert (small[0, :, :3] >= lo - 1e-4).all() and (small[0, :, :3] <= hi + 1e-4).all()

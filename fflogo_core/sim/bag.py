@@ -9,10 +9,11 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import open3d as o3d
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from ..geometry import matrix_to_pose
+from ..geometry import matrix_to_pose, to_o3d
 from .lidar import MAPPING_LIDAR
 from .mapping import build_map, write_map
 from .odometry import OdometryConfig, simulate_odometry
@@ -45,6 +46,7 @@ class BagConfig:
     kidnap_distance: float | None = None  # carried this far (m, the nearest free place to it); None: the farthest place
     odometry: OdometryConfig | None = None  # wheel odometry (/odom and odom -> base_link on /tf); None: none
     compress: bool = True
+    store_voxel: float | None = None  # store each frame as its voxel centroids (unorganised) to keep a bag small
     start_time: float = START_TIME
 
 
@@ -77,6 +79,17 @@ def pointcloud2(frame: StereoFrame, t: float, frame_id: str = CAMERA_FRAME) -> o
     return T["sensor_msgs/msg/PointCloud2"](
         header=_header(t, frame_id), height=H, width=W, fields=fields, is_bigendian=False, point_step=16,
         row_step=16 * W, data=np.frombuffer(arr.tobytes(), dtype=np.uint8), is_dense=False)
+
+
+def voxel_frame(frame: StereoFrame, voxel: float) -> StereoFrame:
+    """The valid points of a frame as one row of voxel centroids (with their mean colours): a storage reduction."""
+    pcd = to_o3d(frame.cloud())
+    if frame.rgb is not None:
+        pcd.colors = o3d.utility.Vector3dVector(frame.rgb[frame.valid].astype(np.float64))
+    down = pcd.voxel_down_sample(voxel)
+    pts = np.asarray(down.points, dtype=np.float32)[None]
+    rgb = np.asarray(down.colors, dtype=np.float32)[None] if frame.rgb is not None else None
+    return StereoFrame(points=pts, rgb=rgb, true_depth=np.full(pts.shape[:2], np.nan))
 
 
 def pose_stamped(T_map_base: np.ndarray, t: float, frame_id: str = MAP_FRAME) -> object:
@@ -170,6 +183,8 @@ def write_drive(out_dir: str | Path, seed: int, name: str = "drive", cfg: BagCon
                 k += 1
             frame = capture(scene, camera_pose(T_map_base), cfg.stereo, rng)
             valid_share.append(float(frame.valid.mean()))
+            if cfg.store_voxel:
+                frame = voxel_frame(frame, cfg.store_voxel)
             ns = int(round(t * 1e9))
             writer.write(c_pose, ns, TYPESTORE.serialize_cdr(pose_stamped(T_map_base, t), "geometry_msgs/msg/PoseStamped"))
             writer.write(c_pts, ns, TYPESTORE.serialize_cdr(pointcloud2(frame, t), "sensor_msgs/msg/PointCloud2"))
@@ -187,7 +202,7 @@ def write_drive(out_dir: str | Path, seed: int, name: str = "drive", cfg: BagCon
         "odometry": None if odom_info is None else {**asdict(cfg.odometry), **odom_info},
         "extrinsic": {"parent": BASE_FRAME, "child": CAMERA_FRAME, "xyz": list(CAMERA_XYZ), "rpy": list(CAMERA_RPY),
                       "T_base_camera": CAMERA_EXTRINSIC.tolist()},
-        "stereo": cfg.stereo.to_dict(), "mapping_lidar": MAPPING_LIDAR.to_dict(), "drive": asdict(cfg.drive),
+        "stereo": cfg.stereo.to_dict(), "store_voxel": cfg.store_voxel, "mapping_lidar": MAPPING_LIDAR.to_dict(), "drive": asdict(cfg.drive),
         "kidnap": None if kidnap_idx is None else {"frame": kidnap_idx, "stamp": frames[kidnap_idx][0]},
         "stats": {"valid_pixel_share_mean": float(np.mean(valid_share)), "speed_mean": float(np.mean(speeds)),
                   "speed_max": float(np.max(speeds)), "path_m": float(np.sum(speeds) / cfg.rate)},

@@ -19,7 +19,8 @@ from .stereo import StereoConfig, capture, stereo_preset
 log = logging.getLogger(__name__)
 
 STATISTICS = ("holes", "error", "density")
-HDL64 = LidarConfig(beams=64, vfov_deg=(-24.9, 2.0), azimuth_step_deg=0.08, min_range=2.0, max_range=80.0,
+HDL64 = LidarConfig(beams=64, vfov_deg=(-24.9, 2.0), azimuth_step_deg=0.17,  # ~2,100 returns per laser at 10 Hz
+                    min_range=2.0, max_range=80.0,
                     range_noise=0.02, dropout=0.05)
 KITTI_CAMERA_HEIGHT, KITTI_LIDAR_HEIGHT, KITTI_LIDAR_BEHIND = 1.65, 1.73, 0.27
 _R_BASE_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # optical z = base x, x = -y

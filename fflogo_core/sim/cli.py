@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--vary-sensors", action="store_true", help="randomise LiDAR beams and stereo baseline/noise")
     p.add_argument("--max-size", type=float, default=50.0)
     p.add_argument("--stereo-width", type=int, default=320, help="stereo columns (rows: 3/4 of it)")
+    p.add_argument("--stereo-model", choices=["analytic", "matcher"], default="analytic")
 
     b = sub.add_parser("bag", help="rosbag2 drive (stereo PointCloud2 + ground-truth pose) with its map")
     b.add_argument("--seed", type=int, default=DEMO_SEED)
@@ -39,8 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--name", default="demo")
     b.add_argument("--duration", type=float, default=20.0)
     b.add_argument("--rate", type=float, default=10.0)
-    b.add_argument("--width", type=int, default=120)
-    b.add_argument("--height", type=int, default=90)
+    b.add_argument("--preset", default=None, help="stereo camera preset (zed-vga, zed-hd720, kitti: the matcher model)")
+    b.add_argument("--stereo-model", choices=["analytic", "matcher"], default=None,
+                   help="stereo model (default: the preset's, else analytic)")
+    b.add_argument("--width", type=int, default=None, help="stereo columns (default: the preset's, else 120)")
+    b.add_argument("--height", type=int, default=None, help="stereo rows (default: the preset's, else 90)")
+    b.add_argument("--store-voxel", type=float, default=None,
+                   help="store each frame as its voxel centroids (m; unorganised), to keep a bag small")
     b.add_argument("--max-size", type=float, default=18.0)
     b.add_argument("--family", default=None, help="rooms, corridors, halls or warehouse (default: from the seed)")
     b.add_argument("--kidnap-at", type=float, default=None, help="seconds into the drive to teleport the robot")
@@ -89,12 +95,21 @@ def _run_pairs(args: argparse.Namespace) -> int:
     from .pairs import PairConfig, write_pairs
 
     base = PairConfig()
-    stereo = replace(base.stereo, width=args.stereo_width, height=args.stereo_width * 3 // 4)
+    stereo = replace(base.stereo, width=args.stereo_width, height=args.stereo_width * 3 // 4, model=args.stereo_model)
     cfg = PairConfig(lidar_mode=args.lidar_mode, vary_sensors=args.vary_sensors, stereo=stereo)
     with _bar(args.count, "pairs") as bar:
         root = write_pairs(args.out, args.count, args.seed, args.pairs_per_scene, cfg, args.max_size, bar.update)
     print(json.dumps({"root": str(root), "pairs": args.count, "csv": str(args.out / "pairs.csv")}, indent=1))
     return 0
+
+
+def _bag_stereo(args: argparse.Namespace, base) -> "StereoConfig":
+    """The bag's stereo camera: a preset or the default, with the model and size given on the command line."""
+    from .stereo import stereo_preset
+
+    cfg = stereo_preset(args.preset) if args.preset else base.stereo
+    over = {k: v for k, v in (("model", args.stereo_model), ("width", args.width), ("height", args.height)) if v}
+    return replace(cfg, **over)
 
 
 def _run_bag(args: argparse.Namespace) -> int:
@@ -105,7 +120,7 @@ def _run_bag(args: argparse.Namespace) -> int:
     cfg = replace(base, family=args.family, duration=args.duration, rate=args.rate, max_size=args.max_size, kidnap_at=args.kidnap_at,
                   kidnap_distance=args.kidnap_distance,
                   map_ply=args.map_ply, compress=not args.no_compress, odometry=OdometryConfig() if args.odometry else None,
-                  stereo=replace(base.stereo, width=args.width, height=args.height))
+                  stereo=_bag_stereo(args, base), store_voxel=args.store_voxel)
     with _bar(int(round(args.duration * args.rate)), "stereo frames") as bar:
         meta = write_drive(args.out, args.seed, args.name, cfg, bar.update)
     print(json.dumps({k: meta[k] for k in ("seed", "family", "frames", "map_points", "stats", "kidnap", "odometry")}, indent=1))

@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import logging
+from functools import lru_cache
 
 import cv2
 import numpy as np
+import open3d as o3d
 
 from .scenes import Scene
 from .stereo import MatcherConfig, StereoConfig, StereoFrame, pixel_rays
@@ -15,18 +17,32 @@ log = logging.getLogger(__name__)
 _MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "hh": cv2.STEREO_SGBM_MODE_HH}
 
 
-def render(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Radiance of one camera: gray (H,W), rgb (H,W,3) and the noise-free optical depth z (H,W, inf on miss)."""
-    rays = pixel_rays(cfg).reshape(-1, 3)
+@lru_cache(maxsize=8)
+def _unit_rays(width: int, height: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N,3) float32 unit ray directions of the pixels (optical frame) and each ray's length per unit depth."""
+    rays = pixel_rays(StereoConfig(width=width, height=height, hfov_deg=hfov_deg)).reshape(-1, 3)
     norm = np.linalg.norm(rays, axis=1)
-    dirs = (rays / norm[:, None]) @ T_map_camera[:3, :3].T
-    o = T_map_camera[:3, 3]
-    t, tri, normals = scene.cast(np.broadcast_to(o, dirs.shape), dirs)
+    return (rays / norm[:, None]).astype(np.float32), norm.astype(np.float32)
+
+
+def render(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, colour: bool = True
+           ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Radiance of one camera: gray (H,W), rgb (H,W,3) or None, the noise-free optical depth z (H,W, inf on miss)."""
+    unit, norm = _unit_rays(cfg.width, cfg.height, cfg.hfov_deg)
+    rays = np.empty((len(unit), 6), dtype=np.float32)
+    rays[:, :3] = T_map_camera[:3, 3]
+    np.matmul(unit, T_map_camera[:3, :3].T.astype(np.float32), out=rays[:, 3:])
+    ans = scene.raycaster.cast_rays(o3d.core.Tensor.from_numpy(rays))
+    t = ans["t_hit"].numpy()
+    tri = ans["primitive_ids"].numpy().astype(np.int64)
+    tri[~np.isfinite(t)] = -1
+    dirs = rays[:, 3:]
+    hits = rays[:, :3] + dirs * np.where(tri >= 0, t, 0.0)[:, None]
     z = t / norm
-    hits = o + dirs * np.where(np.isfinite(t), t, 0.0)[:, None]
-    gray, rgb = shade(scene, tri, hits, normals, dirs, z, cfg.focal, cfg.matcher.texture)
+    gray, rgb = shade(scene, tri, hits, ans["primitive_normals"].numpy(), dirs, z, cfg.focal, cfg.matcher.texture,
+                      colour)
     H, W = cfg.height, cfg.width
-    return gray.reshape(H, W), rgb.reshape(H, W, 3), z.reshape(H, W)
+    return gray.reshape(H, W), None if rgb is None else rgb.reshape(H, W, 3), z.astype(np.float64).reshape(H, W)
 
 
 def sgbm(left: np.ndarray, right: np.ndarray, m: MatcherConfig) -> np.ndarray:
@@ -53,10 +69,10 @@ def texture_energy(image: np.ndarray, block: int) -> np.ndarray:
 
 def capture_matcher(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, rng: np.random.Generator) -> StereoFrame:
     """One stereo frame of the matcher model: render both views, add sensor noise, SGBM, disparity -> points."""
-    gray_l, rgb_l, z_true = render(scene, T_map_camera, cfg)
+    gray_l, rgb_l, z_true = render(scene, T_map_camera, cfg, colour=cfg.rgb)
     T_right = T_map_camera.copy()
     T_right[:3, 3] = T_map_camera[:3, 3] + T_map_camera[:3, 0] * cfg.baseline
-    gray_r, _, _ = render(scene, T_right, cfg)
+    gray_r, _, _ = render(scene, T_right, cfg, colour=False)
     tex = cfg.matcher.texture
     gain = exposure_gain(gray_l, tex)
     disp = sgbm(expose(gray_l, gain, tex, rng), expose(gray_r, gain, tex, rng), cfg.matcher)
@@ -65,4 +81,4 @@ def capture_matcher(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, r
     valid = np.isfinite(z) & (z >= cfg.min_range) & (z <= cfg.max_range)
     pts = np.where(valid[..., None], pixel_rays(cfg) * np.where(valid, z, 0.0)[..., None], np.nan).astype(np.float32)
     log.debug("matcher stereo frame: %d of %d pixels valid", int(valid.sum()), valid.size)
-    return StereoFrame(points=pts, rgb=rgb_l if cfg.rgb else None, true_depth=z_true)
+    return StereoFrame(points=pts, rgb=rgb_l, true_depth=z_true)

@@ -142,7 +142,8 @@ def drive(scene: Scene, rng: np.random.Generator, duration: float, rate: float, 
     noise = ndimage.gaussian_filter1d(rng.normal(size=len(t_fine) + 60), 3.0 * rate, mode="wrap")[30:-30]
     noise = (noise - noise.min()) / max(np.ptp(noise), 1e-9)
     v_des = cfg.v_min + (cfg.v_max - cfg.v_min) * (0.25 + 0.75 * noise)
-    v_des[: int(rate)] *= np.linspace(0.5, 1.0, int(rate))  # gentle start
+    ramp = min(int(rate), len(v_des))  # gentle start (over the whole drive when it is under a second)
+    v_des[:ramp] *= np.linspace(0.5, 1.0, ramp)
     s, ss, v = 0.0, [], []
     for k in range(n):
         vk = v_des[k]

@@ -64,6 +64,13 @@ class Scene:
         rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(self.mesh))
         return rc
 
+    @cached_property
+    def look(self) -> np.ndarray:
+        """(T,6) per-triangle appearance keys of the rendered camera images (fflogo_core.sim.texture)."""
+        from .texture import triangle_table  # the texture module imports this one
+
+        return triangle_table(self)
+
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cast rays; return hit distance (inf on miss), triangle id (-1 on miss) and unit normals."""
         rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
@@ -562,9 +569,15 @@ def _facade(b: _Builder, x0: float, x1: float, y: float, side: int, depth: float
         if rng.random() < 0.15:  # an alley or a yard
             x += rng.uniform(3.0, 8.0)
             continue
-        h, setback = rng.uniform(5.0, 18.0), rng.uniform(0.0, 1.5)
-        front = y - side * setback
-        b.box((x + w / 2, front - side * depth / 2, h / 2), (w, depth, h), color=b.color(), p_flat=0.25)
+        h, setback = rng.uniform(5.0, 18.0), rng.uniform(0.0, 1.5) if rng.random() < 0.5 else rng.uniform(3.0, 8.0)
+        front = y + side * setback  # side: the direction away from the road
+        if setback > 2.0:  # a front yard: hedge, bushes
+            if rng.random() < 0.6:
+                b.box((x + w / 2, y + side * 0.5, 0.5), (w, 0.6, rng.uniform(0.6, 1.4)),
+                      color=b.color((0.2, 0.4, 0.15), 0.1), textureless=False)
+            for _ in range(int(rng.integers(0, 4))):
+                _tree(b, x + rng.uniform(1.0, max(w - 1.0, 1.5)), y + side * rng.uniform(1.5, setback - 0.5))
+        b.box((x + w / 2, front + side * depth / 2, h / 2), (w, depth, h), color=b.color(), p_flat=0.25)
         tallest = max(tallest, h)
         floors = int(h // 3.0)
         cols = max(1, int(w // rng.uniform(2.0, 3.5)))
@@ -573,7 +586,7 @@ def _facade(b: _Builder, x0: float, x1: float, y: float, side: int, depth: float
             for k in range(cols):
                 if rng.random() < 0.85:
                     cx = x + (k + 0.5) * w / cols
-                    b.box((cx, front + side * 0.02, 1.0 + f * 3.0 + wh / 2), (ww, 0.06, wh),
+                    b.box((cx, front - side * 0.02, 1.0 + f * 3.0 + wh / 2), (ww, 0.06, wh),
                           color=(0.1, 0.12, 0.15), textureless=True, obstacle=False)
         x += w + rng.uniform(0.0, 1.0)
     return tallest

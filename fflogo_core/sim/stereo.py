@@ -206,9 +206,11 @@ STEREO_PRESETS: dict[str, StereoConfig] = {
                             matcher=MatcherConfig(num_disparities=64)),
     "zed-hd720": StereoConfig(model="matcher", width=1280, height=720, hfov_deg=90.0, baseline=0.12, max_range=20.0,
                               matcher=MatcherConfig(num_disparities=128)),
-    # the KITTI rig (f = 721.5 px at 1242 columns, 0.54 m), with the SGBM settings of kitti_sl_dev
+    # the KITTI rig (f = 721.5 px at 1242 columns, 0.54 m), with the SGBM settings of kitti_sl_dev; lens blur and
+    # texture filter chosen by `fflogo simulate calibrate` against kitti_sl_dev (BENCHMARKS.md, stereo realism)
     "kitti": StereoConfig(model="matcher", width=1242, height=375, hfov_deg=81.4, baseline=0.54, min_range=1.0,
-                          max_range=40.0, matcher=MatcherConfig(num_disparities=128, block_size=5)),
+                          max_range=40.0, matcher=MatcherConfig(num_disparities=128, block_size=5, texture_threshold=1.0,
+                                                                texture=TextureConfig(blur=0.8))),
 }
 
 
