@@ -25,7 +25,7 @@ def _wall(distance: float, textureless: bool = False):
 def _right_of_band(frame, cfg: StereoConfig) -> np.ndarray:
     """Pixels SGBM can match at all (right of the num_disparities band at the left border)."""
     mask = np.zeros(frame.valid.shape, dtype=bool)
-    mask[:, cfg.matcher.num_disparities:] = True
+    mask[:, cfg.disparities:] = True
     return mask
 
 
@@ -40,7 +40,7 @@ def test_matcher_gives_depth_of_a_textured_plane_within_its_quantisation():
         step = z * z / fb / 16.0  # depth of one 1/16-pixel disparity step
         assert abs(np.median(depth) - z) < 4 * step, (np.median(depth), z, step)
         assert np.mean(np.abs(depth - z) < z * z / fb * 0.5) > 0.9  # within half a pixel of disparity
-        assert not f.valid[:, : SMALL.matcher.num_disparities - 1].any()  # nothing where the matcher cannot look
+        assert not f.valid[:, : SMALL.disparities - 1].any()  # nothing where the matcher cannot look
 
 
 def test_matcher_finds_nothing_on_a_textureless_wall():
@@ -95,3 +95,10 @@ def test_view_statistics_see_holes_error_and_density():
     assert half[0, 0] < 0.05 and half[0, 1] > 0.9
     assert abs(half[1, 0] - 0.05) < 0.02
     assert np.isnan(half[1, 1]) and half[2, 1] == 0.0
+
+
+def test_disparity_range_follows_the_minimum_range():
+    auto = StereoConfig(model="matcher", width=672, height=376, hfov_deg=90.0, baseline=0.12, min_range=0.5)
+    assert auto.disparities == 96  # f b / 0.5 m = 80.6 px, rounded up to a multiple of 16
+    assert replace(auto, min_range=0.25).disparities == 176
+    assert replace(auto, matcher=MatcherConfig(num_disparities=32)).disparities == 32

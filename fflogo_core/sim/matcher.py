@@ -45,11 +45,11 @@ def render(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, colour: bo
     return gray.reshape(H, W), None if rgb is None else rgb.reshape(H, W, 3), z.astype(np.float64).reshape(H, W)
 
 
-def sgbm(left: np.ndarray, right: np.ndarray, m: MatcherConfig) -> np.ndarray:
+def sgbm(left: np.ndarray, right: np.ndarray, m: MatcherConfig, disparities: int) -> np.ndarray:
     """Disparity in pixels (float32, NaN where OpenCV found no match) of a rectified 8-bit pair."""
     cn = 1 if left.ndim == 2 else left.shape[2]
     matcher = cv2.StereoSGBM_create(
-        minDisparity=0, numDisparities=m.num_disparities, blockSize=m.block_size,
+        minDisparity=0, numDisparities=disparities, blockSize=m.block_size,
         P1=m.p1 * cn * m.block_size ** 2, P2=m.p2 * cn * m.block_size ** 2, disp12MaxDiff=m.disp12_max_diff,
         preFilterCap=m.pre_filter_cap, uniquenessRatio=m.uniqueness, speckleWindowSize=m.speckle_window,
         speckleRange=m.speckle_range, mode=_MODES[m.mode])
@@ -75,7 +75,7 @@ def capture_matcher(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, r
     gray_r, _, _ = render(scene, T_right, cfg, colour=False)
     tex = cfg.matcher.texture
     gain = exposure_gain(gray_l, tex)
-    disp = sgbm(expose(gray_l, gain, tex, rng), expose(gray_r, gain, tex, rng), cfg.matcher)
+    disp = sgbm(expose(gray_l, gain, tex, rng), expose(gray_r, gain, tex, rng), cfg.matcher, cfg.disparities)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = cfg.focal * cfg.baseline / disp
     valid = np.isfinite(z) & (z >= cfg.min_range) & (z <= cfg.max_range)

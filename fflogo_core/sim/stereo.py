@@ -17,7 +17,7 @@ log = logging.getLogger(__name__)
 class MatcherConfig:
     """OpenCV StereoSGBM settings of the matcher model (P1/P2 are multiplied by channels x block_size^2)."""
 
-    num_disparities: int = 128
+    num_disparities: int | None = None  # None: enough for the camera's min_range (a multiple of 16)
     block_size: int = 5
     p1: int = 8
     p2: int = 32
@@ -60,6 +60,14 @@ class StereoConfig:
     def focal(self) -> float:
         """Focal length in output pixels."""
         return self.width / 2.0 / np.tan(np.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def disparities(self) -> int:
+        """SGBM disparity search range: matcher.num_disparities, else enough to see min_range (multiple of 16)."""
+        if self.matcher.num_disparities:
+            return int(self.matcher.num_disparities)
+        need = self.focal * self.baseline / max(self.min_range, 1e-3)
+        return int(np.clip(np.ceil(need / 16.0) * 16, 16, 256))
 
     @property
     def focal_native(self) -> float:
@@ -202,10 +210,10 @@ def capture_analytic(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, 
 
 STEREO_PRESETS: dict[str, StereoConfig] = {
     # ZED-like 0.12 m rigs at their VGA and 720p modes, matched by SGBM like a host-side driver would
-    "zed-vga": StereoConfig(model="matcher", width=672, height=376, hfov_deg=90.0, baseline=0.12, max_range=15.0,
-                            matcher=MatcherConfig(num_disparities=64)),
-    "zed-hd720": StereoConfig(model="matcher", width=1280, height=720, hfov_deg=90.0, baseline=0.12, max_range=20.0,
-                              matcher=MatcherConfig(num_disparities=128)),
+    "zed-vga": StereoConfig(model="matcher", width=672, height=376, hfov_deg=90.0, baseline=0.12, min_range=0.5,
+                            max_range=15.0),
+    "zed-hd720": StereoConfig(model="matcher", width=1280, height=720, hfov_deg=90.0, baseline=0.12, min_range=0.5,
+                              max_range=20.0),
     # the KITTI rig (f = 721.5 px at 1242 columns, 0.54 m), with the SGBM settings of kitti_sl_dev; lens blur and
     # texture filter chosen by `fflogo simulate calibrate` against kitti_sl_dev (BENCHMARKS.md, stereo realism)
     "kitti": StereoConfig(model="matcher", width=1242, height=375, hfov_deg=81.4, baseline=0.54, min_range=1.0,
