@@ -13,7 +13,7 @@ from .seeds import DEMO_SEED
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register the `simulate map|pairs|bag|calibrate|figure` sub-commands."""
+    """Register the `simulate map|pairs|bag|calibrate|timing|figure` sub-commands."""
     sub = parser.add_subparsers(dest="sim_command", required=True)
     m = sub.add_parser("map", help="prebuilt LiDAR map of one site (binary PCD + PLY)")
     m.add_argument("--seed", type=int, required=True)
@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--frames", type=int, default=17, help="simulated street frames per model")
     c.add_argument("--png", type=Path, default=Path("docs/img/stereo_calibration.png"))
     c.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+
+    tm = sub.add_parser("timing", help="wall time of one stereo frame per camera model and resolution")
+    tm.add_argument("--frames", type=int, default=5)
 
     f = sub.add_parser("figure", help="PNG of a bag's site: map from above, trajectory, one stereo frame")
     f.add_argument("--demo", type=Path, default=Path("bags/demo"), help="folder holding map.pcd and <name>.json")
@@ -151,6 +154,15 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_timing(args: argparse.Namespace) -> int:
+    from .timing import time_frames
+
+    print("| camera | ms per frame (median) | valid pixels |\n|---|---:|---:|")
+    for r in time_frames(args.frames):
+        print(f"| {r['camera']} | {r['ms']:.0f} | {r['valid']:.0%} |")
+    return 0
+
+
 def _run_figure(args: argparse.Namespace) -> int:
     from .figure import site_figure
 
@@ -160,4 +172,4 @@ def _run_figure(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Dispatch to the chosen simulate sub-command."""
-    return {"map": _run_map, "pairs": _run_pairs, "bag": _run_bag, "figure": _run_figure, "calibrate": _run_calibrate}[args.sim_command](args)
+    return {"map": _run_map, "pairs": _run_pairs, "bag": _run_bag, "figure": _run_figure, "calibrate": _run_calibrate, "timing": _run_timing}[args.sim_command](args)

@@ -1,0 +1,41 @@
+"""Cost of one stereo frame per camera model and resolution (render, match), on an indoor benchmark scene."""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from ..geometry import make_transform
+from .robot import CAMERA_EXTRINSIC
+from .scenes import generate_scene
+from .stereo import StereoConfig, capture, stereo_preset
+
+CAMERAS: dict[str, StereoConfig] = {
+    "analytic 640x480": StereoConfig(width=640, height=480),
+    "matcher 640x480 (zed-vga optics)": stereo_preset("zed-vga", width=640, height=480),
+    "matcher zed-vga 672x376": stereo_preset("zed-vga"),
+    "matcher zed-hd720 1280x720": stereo_preset("zed-hd720"),
+}
+
+
+def time_frames(frames: int = 5, seed: int = 1_000_001) -> list[dict]:
+    """Median wall time of `frames` captures per camera (after one warm-up), with the valid-pixel share."""
+    import cv2
+
+    cv2.setNumThreads(2)
+    scene = generate_scene(seed)
+    rng = np.random.default_rng(0)
+    xy = scene.free_space(rng, 1, clearance=1.0)[0]
+    T = make_transform(np.eye(3), (xy[0], xy[1], 0.0)) @ CAMERA_EXTRINSIC
+    rows = []
+    for name, cfg in CAMERAS.items():
+        capture(scene, T, cfg, rng)
+        times, valid = [], []
+        for _ in range(frames):
+            t0 = time.perf_counter()
+            f = capture(scene, T, replace(cfg), rng)
+            times.append(time.perf_counter() - t0)
+            valid.append(float(f.valid.mean()))
+        rows.append({"camera": name, "ms": 1000 * float(np.median(times)), "valid": float(np.mean(valid))})
+    return rows
