@@ -50,10 +50,10 @@ def test_matcher_finds_nothing_on_a_textureless_wall():
     assert np.isnan(f.points[~f.valid]).all()
 
 
-def test_default_capture_is_the_analytic_model_unchanged():
+def test_analytic_model_stays_an_option_unchanged():
     scene = _wall(3.0)
-    cfg = StereoConfig(width=64, height=48)
-    assert cfg.model == "analytic"
+    cfg = StereoConfig(model="analytic", width=64, height=48)
+    assert StereoConfig().model == "matcher"
     a = capture(scene, np.eye(4), cfg, np.random.default_rng(3))
     b = capture_analytic(scene, np.eye(4), cfg, np.random.default_rng(3))
     np.testing.assert_array_equal(a.points, b.points)

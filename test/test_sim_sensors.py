@@ -12,7 +12,7 @@ from fflogo_core.sim.robot import CAMERA_EXTRINSIC, LIDAR_HEIGHT
 from fflogo_core.sim.scenes import generate_scene, scene_from_mesh
 from fflogo_core.sim.stereo import StereoConfig, capture
 
-CLEAN = StereoConfig(width=96, height=72, flying_pixel_prob=0.0, blob_rate=0.0, disparity_step=0.0, occlusion=False,
+CLEAN = StereoConfig(model="analytic", width=96, height=72, flying_pixel_prob=0.0, blob_rate=0.0, disparity_step=0.0, occlusion=False,
                      rgb=False, max_range=12.0, sigma_disparity=0.2, native_width=640)
 
 
@@ -55,7 +55,7 @@ def test_stereo_frame_is_organised_with_flying_pixels_at_edges():
     scene = generate_scene(1_000_001)
     rng = np.random.default_rng(2)
     xy = scene.free_space(rng, 1, clearance=1.0)[0]
-    cfg = StereoConfig(width=160, height=120)
+    cfg = StereoConfig(model="analytic", width=160, height=120)
     f = capture(scene, make_transform(np.eye(3), (xy[0], xy[1], 0.0)) @ CAMERA_EXTRINSIC, cfg, rng)
     assert f.points.shape == (120, 160, 3) and f.points.dtype == np.float32 and f.rgb.shape == (120, 160, 3)
     assert np.isnan(f.points[~f.valid]).all() and 0.2 < f.valid.mean() < 0.99
@@ -97,7 +97,7 @@ def test_lidar_and_stereo_statistics_differ():
     rng = np.random.default_rng(4)
     xy = scene.free_space(rng, 1, clearance=1.0)[0]
     T_base = make_transform(np.eye(3), (xy[0], xy[1], 0.0))
-    st = capture(scene, T_base @ CAMERA_EXTRINSIC, StereoConfig(width=320, height=240), rng).cloud()
+    st = capture(scene, T_base @ CAMERA_EXTRINSIC, StereoConfig(model="analytic", width=320, height=240), rng).cloud()
     T_l = make_transform(np.eye(3), (xy[0], xy[1], LIDAR_HEIGHT))
     li = transform_points(T_l, scan(scene, T_l, LidarConfig(), rng))
     st_map = transform_points(T_base @ CAMERA_EXTRINSIC, st)

@@ -110,8 +110,8 @@ def sim_views(stereo: StereoConfig, cfg: CalibrationConfig, progress: Callable[[
 def analytic_kitti() -> StereoConfig:
     """The analytic model at the KITTI rig (for the comparison column)."""
     k = stereo_preset("kitti")
-    return replace(StereoConfig(), width=k.width, height=k.height, hfov_deg=k.hfov_deg, baseline=k.baseline,
-                   native_width=None, min_range=k.min_range, max_range=k.max_range)
+    return replace(StereoConfig(), model="analytic", width=k.width, height=k.height, hfov_deg=k.hfov_deg,
+                   baseline=k.baseline, native_width=None, min_range=k.min_range, max_range=k.max_range)
 
 
 def summarise(views: list[View], stereo: StereoConfig, cfg: CalibrationConfig) -> np.ndarray:

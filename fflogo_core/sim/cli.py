@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--vary-sensors", action="store_true", help="randomise LiDAR beams and stereo baseline/noise")
     p.add_argument("--max-size", type=float, default=50.0)
     p.add_argument("--stereo-width", type=int, default=320, help="stereo columns (rows: 3/4 of it)")
-    p.add_argument("--stereo-model", choices=["analytic", "matcher"], default="analytic")
+    p.add_argument("--stereo-model", choices=["analytic", "matcher"], default="matcher",
+                   help="stereo model (the benchmark's first 200 pairs, seeds 1000000.., were made with analytic)")
 
     b = sub.add_parser("bag", help="rosbag2 drive (stereo PointCloud2 + ground-truth pose) with its map")
     b.add_argument("--seed", type=int, default=DEMO_SEED)

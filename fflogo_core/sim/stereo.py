@@ -37,7 +37,7 @@ class MatcherConfig:
 class StereoConfig:
     """Stereo camera parameters. Analytic model: disparity noise at `native_width` columns; matcher: SGBM at width."""
 
-    model: Literal["analytic", "matcher"] = "analytic"
+    model: Literal["analytic", "matcher"] = "matcher"
     width: int = 320
     height: int = 240
     hfov_deg: float = 87.0

@@ -12,7 +12,7 @@ from .scenes import generate_scene
 from .stereo import StereoConfig, capture, stereo_preset
 
 CAMERAS: dict[str, StereoConfig] = {
-    "analytic 640x480": StereoConfig(width=640, height=480),
+    "analytic 640x480": StereoConfig(model="analytic", width=640, height=480),
     "matcher 640x480 (zed-vga optics)": stereo_preset("zed-vga", width=640, height=480),
     "matcher zed-vga 672x376": stereo_preset("zed-vga"),
     "matcher zed-hd720 1280x720": stereo_preset("zed-hd720"),
