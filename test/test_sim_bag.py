@@ -44,13 +44,18 @@ def test_demo_bag_types_counts_and_stamps():
             assert h.stamp.sec * 1_000_000_000 + h.stamp.nanosec == ts  # header stamp == bag timestamp
             stamps[conn.topic].append(ts)
             if conn.topic == "/stereo/points":
-                assert h.frame_id == "camera_optical" and msg.height == meta["stereo"]["height"] > 1
+                assert h.frame_id == "camera_optical"
                 assert [f.name for f in msg.fields] == ["x", "y", "z", "rgb"]
                 assert [f.offset for f in msg.fields] == [0, 4, 8, 12] and {f.datatype for f in msg.fields} == {7}
                 assert msg.point_step == 16 and msg.row_step == 16 * msg.width and not msg.is_dense
                 assert len(msg.data) == msg.row_step * msg.height
                 xyz = np.frombuffer(msg.data.tobytes(), np.float32).reshape(msg.height, msg.width, 4)[..., :3]
-                assert np.isnan(xyz).any() and np.isfinite(xyz).all(axis=-1).mean() > 0.3
+                if meta.get("store_voxel"):  # stored as voxel centroids of the camera's frame: one row, all finite
+                    assert msg.height == 1 and msg.width > 1000 and np.isfinite(xyz).all()
+                    assert np.nanmax(xyz[..., 2]) <= meta["stereo"]["max_range"] + meta["store_voxel"]
+                else:
+                    assert msg.height == meta["stereo"]["height"] > 1
+                    assert np.isnan(xyz).any() and np.isfinite(xyz).all(axis=-1).mean() > 0.3
             else:
                 assert h.frame_id == "map"
     assert counts == {"/stereo/points": n, "/ground_truth/pose": n}

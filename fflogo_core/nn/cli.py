@@ -70,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
     will_resume(Path(args.out) / "last.pt", resume_mode(args))  # a missing last.pt fails before the cache is built
     prep, loss = PrepareConfig(), LossConfig()
     factory = _factory(args)
-    cache = Path(args.cache) / (f"{args.data}_v{prep.voxel_size:g}" + ("_fe" if prep.frontend else ""))
+    source = "sim-matcher" if args.data == "sim" else args.data  # simulated pairs: the matcher stereo model
+    cache = Path(args.cache) / (f"{source}_v{prep.voxel_size:g}" + ("_fe" if prep.frontend else ""))
     progress = not args.no_progress
     train_paths = build_cache(cache, list(range(args.num_train)), factory, prep, loss, progress)
     val_paths = build_cache(cache, list(range(VAL_SEED_BASE, VAL_SEED_BASE + args.num_val)), factory, prep, loss, progress)

@@ -46,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="stereo model (default: the preset's, else analytic)")
     b.add_argument("--width", type=int, default=None, help="stereo columns (default: the preset's, else 120)")
     b.add_argument("--height", type=int, default=None, help="stereo rows (default: the preset's, else 90)")
+    b.add_argument("--max-range", type=float, default=None,
+                   help="the camera's maximum depth (m; as ZED's depth_maximum_distance; default: the preset's)")
     b.add_argument("--store-voxel", type=float, default=None,
                    help="store each frame as its voxel centroids (m; unorganised), to keep a bag small")
     b.add_argument("--max-size", type=float, default=18.0)
@@ -112,7 +114,8 @@ def _bag_stereo(args: argparse.Namespace, base) -> "StereoConfig":
     from .stereo import stereo_preset
 
     cfg = stereo_preset(args.preset) if args.preset else base.stereo
-    over = {k: v for k, v in (("model", args.stereo_model), ("width", args.width), ("height", args.height)) if v}
+    over = {k: v for k, v in (("model", args.stereo_model), ("width", args.width), ("height", args.height),
+                              ("max_range", args.max_range)) if v}
     return replace(cfg, **over)
 
 

@@ -37,6 +37,18 @@ def read_drive(bag_dir: str | Path) -> tuple[list[tuple[int, np.ndarray]], list[
     return poses, clouds
 
 
+def _project(points: np.ndarray, stereo: dict) -> np.ndarray:
+    """(H,W) depth image of camera-frame points under the stereo config's pinhole (nearest point per pixel)."""
+    W, H, f = int(stereo["width"]), int(stereo["height"]), float(stereo["focal_px"])
+    z = points[:, 2]
+    u = np.round(points[:, 0] / z * f + (W - 1) / 2).astype(int)
+    v = np.round(points[:, 1] / z * f + (H - 1) / 2).astype(int)
+    ok = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    depth = np.full((H, W), np.inf)
+    np.minimum.at(depth, (v[ok], u[ok]), z[ok])
+    return np.where(np.isfinite(depth), depth, np.nan)
+
+
 def site_figure(demo_dir: str | Path, name: str, out: str | Path, frame: int | None = None) -> Path:
     """Render the site PNG (map top view + trajectory, stereo frame over the map, stereo depth image)."""
     demo_dir, out = Path(demo_dir), Path(out)
@@ -83,8 +95,15 @@ def site_figure(demo_dir: str | Path, name: str, out: str | Path, frame: int | N
     b.legend(loc="upper right", fontsize=8, markerscale=10)
 
     d = ax[2]
-    im = d.imshow(np.where(valid, xyz[..., 2], np.nan), cmap="turbo", vmin=0.0, vmax=meta["stereo"]["max_range"])
-    d.set_title(f"stereo depth {xyz.shape[1]}x{xyz.shape[0]} (white: holes, {100 * (1 - valid.mean()):.0f} %)")
+    if xyz.shape[0] == 1:  # stored as voxel centroids: project them back into the camera image
+        depth = _project(xyz[0][valid[0]], meta["stereo"])
+        title = (f"stored frame projected into the {depth.shape[1]}x{depth.shape[0]} image\n"
+                 f"({meta['store_voxel'] * 100:.0f} cm voxel centroids, {int(valid.sum()):,} pts)")
+    else:
+        depth = np.where(valid, xyz[..., 2], np.nan)
+        title = f"stereo depth {xyz.shape[1]}x{xyz.shape[0]} (white: holes, {100 * (1 - valid.mean()):.0f} %)"
+    im = d.imshow(depth, cmap="turbo", vmin=0.0, vmax=meta["stereo"]["max_range"])
+    d.set_title(title, fontsize=10)
     fig.colorbar(im, ax=d, fraction=0.035, label="z [m]")
     d.axis("off")
     fig.tight_layout()
