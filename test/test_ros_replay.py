@@ -9,7 +9,11 @@ from sensor_msgs.msg import PointCloud2
 
 from fflogo_ros import bagio
 from fflogo_ros.malformed import KINDS, corrupt
+from fflogo_core.sim.stereo import StereoConfig
 from fflogo_ros.replay import ReplayOptions, run_replay
+
+# node-behaviour drives: small analytic frames keep the suite short (the VGA test below uses the matcher model)
+SMALL = StereoConfig(model="analytic", width=120, height=90)
 
 SEED = 2_000_700  # test drives: seeds 2_000_000.. (docs/ARCHITECTURE.md)
 INJECT_NS = 40_000_000  # a malformed cloud 40 ms after every second good frame
@@ -19,7 +23,7 @@ def malformed_drive(root: Path) -> tuple[Path, int, int]:
     """Simulate a 1.5 s drive, then rewrite its bag with a malformed cloud after every second frame."""
     from fflogo_core.sim.bag import BagConfig, write_drive
 
-    write_drive(root, SEED, name="clean", cfg=BagConfig(duration=1.5, max_size=12.0, compress=False))
+    write_drive(root, SEED, name="clean", cfg=BagConfig(duration=1.5, max_size=12.0, compress=False, stereo=SMALL))
     clean = root / "clean"
     messages: list[tuple[str, object, int]] = []
     good = injected = 0
@@ -66,15 +70,14 @@ VGA_SEED = 2_000_710  # test drives: seeds 2_000_000.. (docs/ARCHITECTURE.md)
 
 @pytest.mark.slow
 def test_replay_vga_drive_with_the_shipped_engine(tmp_path: Path) -> None:
-    """A 1.5 s drive at 640x480 (organised x,y,z,rgb, point_step 16, 4.9 MB per cloud) through the node as shipped
-    (FF-LOGO tracking, input QoS auto -> reliable): every cloud arrives and is answered and posed, and the map's FF
-    descriptors are cached beside the map."""
+    """A 1.5 s drive at 640x480 (organised x,y,z,rgb, point_step 16, 4.9 MB per cloud; the matcher stereo model)
+    through the node as shipped (FF-LOGO tracking, input QoS auto -> reliable): every cloud arrives and is answered
+    and posed, and the map's FF descriptors are cached beside the map."""
     from fflogo_core.sim.bag import BagConfig, write_drive
-    from fflogo_core.sim.stereo import StereoConfig
 
     root = tmp_path / "drive"
     write_drive(root, VGA_SEED, name="vga", cfg=BagConfig(duration=1.5, max_size=12.0, compress=False,
-                                                        stereo=StereoConfig(width=640, height=480)))
+                                                        stereo=StereoConfig(model="matcher", width=640, height=480)))
     raw = next(bagio.iter_raw(root / "vga", bagio.CLOUD_TOPIC))[1]
     msg = deserialize_message(raw, PointCloud2)
     assert (msg.width, msg.height, msg.point_step) == (640, 480, 16) and [f.name for f in msg.fields] == ["x", "y", "z", "rgb"]
@@ -105,7 +108,7 @@ def test_replay_with_odometry_tf_chain_matches_ground_truth(tmp_path: Path) -> N
 
     root = tmp_path / "drive"
     write_drive(root, ODOM_SEED, name="odo", cfg=BagConfig(duration=3.0, max_size=12.0, compress=False,
-                                                         odometry=OdometryConfig()))
+                                                         odometry=OdometryConfig(), stereo=SMALL))
     assert {bagio.ODOM_TOPIC, bagio.TF_TOPIC} <= bagio.topics_in(root / "odo")
     res = run_replay(ReplayOptions(bag=root / "odo", out=tmp_path / "out", rate=0.0, frame_timeout=60.0))
     s = res.summary
@@ -138,7 +141,7 @@ def test_replay_sudden_jump_never_publishes_a_wrong_pose(seed: int, tmp_path: Pa
 
     root = tmp_path / "drive"
     meta = write_drive(root, seed, name="jump", cfg=BagConfig(duration=4.0, max_size=12.0, compress=False,
-                                                             kidnap_at=1.5, kidnap_distance=1.9))
+                                                             kidnap_at=1.5, kidnap_distance=1.9, stereo=SMALL))
     res = run_replay(ReplayOptions(bag=root / "jump", out=tmp_path / "out", rate=0.0, frame_timeout=60.0,
                                    initial_pose_from_gt=True))
     s = res.summary

@@ -6,7 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from fflogo_core.sim.stereo import StereoConfig
 from fflogo_ros.replay import ReplayOptions, run_replay
+
+SMALL = StereoConfig(model="analytic", width=120, height=90)  # node-behaviour drives: small frames, a short suite
 
 # drive seeds (docs/ARCHITECTURE.md: 2_000_000..), one per scene family other than the demo's warehouse
 SITES = [("corridors", 2_000_011), ("halls", 2_000_012), ("rooms", 2_000_013)]
@@ -17,7 +20,7 @@ def _drive(root: Path, family: str, seed: int, duration: float, kidnap_at: float
     from fflogo_core.sim.bag import BagConfig, write_drive
 
     write_drive(root, seed, name=family, cfg=BagConfig(duration=duration, max_size=14.0, family=family,
-                                                         kidnap_at=kidnap_at, compress=False))
+                                                         kidnap_at=kidnap_at, compress=False, stereo=SMALL))
     return root / family
 
 

@@ -19,7 +19,7 @@ from .mapping import build_map, write_map
 from .odometry import OdometryConfig, simulate_odometry
 from .robot import CAMERA_EXTRINSIC, CAMERA_RPY, CAMERA_XYZ, DriveConfig, camera_pose, drive
 from .scenes import SceneConfig, generate_scene
-from .stereo import StereoConfig, StereoFrame, capture
+from .stereo import StereoConfig, StereoFrame, capture, stereo_preset
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +35,7 @@ class BagConfig:
 
     duration: float = 20.0
     rate: float = 10.0
-    stereo: StereoConfig = field(default_factory=lambda: StereoConfig(width=120, height=90))
+    stereo: StereoConfig = field(default_factory=lambda: stereo_preset("zed-vga"))
     drive: DriveConfig = field(default_factory=DriveConfig)
     max_size: float = 18.0
     family: str | None = None  # scene family (default: chosen by the seed)

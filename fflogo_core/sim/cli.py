@@ -41,11 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--name", default="demo")
     b.add_argument("--duration", type=float, default=20.0)
     b.add_argument("--rate", type=float, default=10.0)
-    b.add_argument("--preset", default=None, help="stereo camera preset (zed-vga, zed-hd720, kitti: the matcher model)")
+    b.add_argument("--preset", default=None, help="stereo camera preset: zed-vga (the default), zed-hd720, kitti (all the matcher model)")
     b.add_argument("--stereo-model", choices=["analytic", "matcher"], default=None,
-                   help="stereo model (default: the preset's, else analytic)")
-    b.add_argument("--width", type=int, default=None, help="stereo columns (default: the preset's, else 120)")
-    b.add_argument("--height", type=int, default=None, help="stereo rows (default: the preset's, else 90)")
+                   help="stereo model (default: the preset's)")
+    b.add_argument("--width", type=int, default=None, help="stereo columns (default: the preset's)")
+    b.add_argument("--height", type=int, default=None, help="stereo rows (default: the preset's)")
     b.add_argument("--max-range", type=float, default=None,
                    help="the camera's maximum depth (m; as ZED's depth_maximum_distance; default: the preset's)")
     b.add_argument("--store-voxel", type=float, default=None,
