@@ -191,11 +191,8 @@ def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_fac
     assert loc.catch_up(frames[:2]) == []  # older than the last pose
 
 
-DEMO_BAG = Path(__file__).resolve().parents[1] / "bags" / "demo" / "demo"
-
-
 @pytest.mark.slow
-def test_sudden_input_jumps_never_accept_an_alias() -> None:
+def test_sudden_input_jumps_never_accept_an_alias(analytic_demo: Path) -> None:
     """The demo's frames, with the input jumping 1.9 m (and turning) every 14 frames, as if the robot were carried
     (fflogo_core.localization.jumps): no accepted pose is more than 0.3 m off the moved truth, and tracking resumes
     after each jump. (Before fallback_fitness_ratio the 'ff' fallback accepted a rotated alias near the old pose at
@@ -203,7 +200,7 @@ def test_sudden_input_jumps_never_accept_an_alias() -> None:
     from fflogo_core.localization.bench import read_drive
     from fflogo_core.localization.jumps import run_jumps
 
-    drive = read_drive(DEMO_BAG, max_frames=60)
+    drive = read_drive(analytic_demo / "demo", max_frames=60)  # the analytic demo: see BENCHMARKS, stereo realism
     run = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor), seed=0)
     assert not run.wrong and run.worst < 0.3, run.wrong
     assert all(run.accepted_after_jump.get(k, 0) >= 5 for k in range(4)), run.accepted_after_jump

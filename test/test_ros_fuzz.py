@@ -15,7 +15,7 @@ from fflogo_ros import fuzz
 from fflogo_ros import pointcloud as pc
 from fflogo_ros.stamps import check_stamp
 
-DEMO = Path(__file__).resolve().parents[1] / "bags" / "demo"
+# the fuzz mutates organised clouds (row_step, height): it plays the organised analytic demo (conftest.analytic_demo)
 SEED = 2_000_900  # fixed: the same few hundred messages every run
 
 
@@ -38,9 +38,9 @@ def _node_verdict(built: PointCloud2 | bytes, now: float, last_ns: int) -> str:
 
 
 @pytest.fixture(scope="module")
-def ctx_factory() -> Callable[[], tuple[fuzz.Ctx, float, int]]:
+def ctx_factory(analytic_demo: Path) -> Callable[[], tuple[fuzz.Ctx, float, int]]:
     """Builder contexts on the demo drive's first frames (stamps 100 s in the past, the last parsed one 5 ms before)."""
-    drive = fuzz.Drive(DEMO, 5)
+    drive = fuzz.Drive(analytic_demo, 5)
     kit = fuzz.Kit("camera_optical", "base_link", fuzz._extrinsic_matrix(drive.drive))
     rng = np.random.default_rng(SEED)
 
@@ -101,7 +101,7 @@ def test_plan_covers_every_category() -> None:
 
 
 @pytest.mark.slow
-def test_fuzz_the_node(tmp_path: Path) -> None:
+def test_fuzz_the_node(tmp_path: Path, analytic_demo: Path) -> None:
     """~450 hostile messages (every category, bursts, /initialpose attacks, 50 relocalize calls at once) against the
     node process: no crash, no uncaught exception, every message accounted by category, counters balanced, the good
     frames at the end localized."""
@@ -111,7 +111,7 @@ def test_fuzz_the_node(tmp_path: Path) -> None:
     # its own DDS domain: the fuzz's publishers of hostile QoS and its killed bursts must not linger in the discovery
     # of the other ROS tests of this run (an 'auto' input QoS re-subscribes when the publishers change)
     own_domain = (int(os.environ.get("ROS_DOMAIN_ID", "0")) + 50) % 101
-    cfg = fuzz.FuzzConfig(messages=450, seed=SEED, bag=DEMO, out=tmp_path / "fuzz", final_frames=20,
+    cfg = fuzz.FuzzConfig(messages=450, seed=SEED, bag=analytic_demo, out=tmp_path / "fuzz", final_frames=20,
                           max_rss_growth=0.25, domain_id=own_domain)
     report = fuzz.run_fuzz(cfg)
     summary = fuzz.format_report(report)
