@@ -143,8 +143,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"no KITTI-SL folder at {args.real} (pass --real)")
     real = real_views(args.real)
     models = {"matcher": stereo_preset("kitti"), "analytic": analytic_kitti()}
-    matcher = models["matcher"]
-    results = {"real": summarise(real, matcher, cfg)}
+    results = {"real": summarise(real, models["matcher"], cfg)}  # the KITTI rig's image for the real views too
     examples = {"real": real[0]}
     for name, stereo in models.items():
         with _bar(cfg.frames, f"{name} frames") as bar:
@@ -154,16 +153,22 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     print(table(results, cfg))
     print(figure(results, examples, cfg, args.png))
     if args.json:
-        args.json.write_text(json.dumps({k: v.tolist() for k, v in results.items()} | {"bins": list(cfg.bins)}, indent=1))
+        numbers = {k: v.tolist() for k, v in results.items()} | {"bins": list(cfg.bins)}
+        args.json.write_text(json.dumps(numbers, indent=1))
     return 0
 
 
 def _run_timing(args: argparse.Namespace) -> int:
     from .timing import time_frames
 
-    print("| camera | ms per frame (median) | valid pixels |\n|---|---:|---:|")
+    def ms(x: float) -> str:
+        return "-" if x != x else f"{x:.0f}"
+
+    print("| camera | ms per frame (median) | render left | render right | match | valid pixels |\n"
+          "|---|---:|---:|---:|---:|---:|")
     for r in time_frames(args.frames):
-        print(f"| {r['camera']} | {r['ms']:.0f} | {r['valid']:.0%} |")
+        print(f"| {r['camera']} | {ms(r['ms'])} | {ms(r['render_left'])} | {ms(r['render_right'])} | "
+              f"{ms(r['match'])} | {r['valid']:.0%} |")
     return 0
 
 
@@ -176,4 +181,6 @@ def _run_figure(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Dispatch to the chosen simulate sub-command."""
-    return {"map": _run_map, "pairs": _run_pairs, "bag": _run_bag, "figure": _run_figure, "calibrate": _run_calibrate, "timing": _run_timing}[args.sim_command](args)
+    commands = {"map": _run_map, "pairs": _run_pairs, "bag": _run_bag, "figure": _run_figure,
+                "calibrate": _run_calibrate, "timing": _run_timing}
+    return commands[args.sim_command](args)

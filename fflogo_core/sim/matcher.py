@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import time
 from functools import lru_cache
 
 import cv2
@@ -67,15 +68,21 @@ def texture_energy(image: np.ndarray, block: int) -> np.ndarray:
     return cv2.blur(grad, (block, block))
 
 
-def capture_matcher(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, rng: np.random.Generator) -> StereoFrame:
+def capture_matcher(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, rng: np.random.Generator,
+                    timings: dict[str, float] | None = None) -> StereoFrame:
     """One stereo frame of the matcher model: render both views, add sensor noise, SGBM, disparity -> points."""
+    t0 = time.perf_counter()
     gray_l, rgb_l, z_true = render(scene, T_map_camera, cfg, colour=cfg.rgb)
+    t1 = time.perf_counter()
     T_right = T_map_camera.copy()
     T_right[:3, 3] = T_map_camera[:3, 3] + T_map_camera[:3, 0] * cfg.baseline
     gray_r, _, _ = render(scene, T_right, cfg, colour=False)
+    t2 = time.perf_counter()
     tex = cfg.matcher.texture
     gain = exposure_gain(gray_l, tex)
     disp = sgbm(expose(gray_l, gain, tex, rng), expose(gray_r, gain, tex, rng), cfg.matcher, cfg.disparities)
+    if timings is not None:  # seconds per stage, for `fflogo simulate timing`
+        timings.update(render_left=t1 - t0, render_right=t2 - t1, match=time.perf_counter() - t2)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = cfg.focal * cfg.baseline / disp
     valid = np.isfinite(z) & (z >= cfg.min_range) & (z <= cfg.max_range)

@@ -618,9 +618,11 @@ def _street(b: _Builder, W: float, D: float) -> float:
         for x in np.arange(rng.uniform(2, 10), L - 2, rng.uniform(10.0, 25.0)):  # poles and signs
             px, py = x, edge + side * rng.uniform(0.4, 0.8)
             h = rng.uniform(3.0, 8.0)
-            b.cylinder((px, py, h / 2), rng.uniform(0.05, 0.14), h, color=b.color((0.4, 0.4, 0.42), 0.1), textureless=False)
+            b.cylinder((px, py, h / 2), rng.uniform(0.05, 0.14), h, color=b.color((0.4, 0.4, 0.42), 0.1),
+                       textureless=False)
             if rng.random() < 0.4:
-                b.box((px, py, h - 0.5), (0.05, rng.uniform(0.5, 1.0), rng.uniform(0.5, 1.0)), color=b.color(), obstacle=False)
+                sign = (0.05, rng.uniform(0.5, 1.0), rng.uniform(0.5, 1.0))
+                b.box((px, py, h - 0.5), sign, color=b.color(), obstacle=False)
         for x in np.arange(rng.uniform(3, 12), L - 3, rng.uniform(7.0, 16.0)):  # trees on the sidewalk
             if rng.random() < 0.7:
                 _tree(b, x, edge + side * (walk - rng.uniform(0.6, 1.2)))
@@ -629,7 +631,8 @@ def _street(b: _Builder, W: float, D: float) -> float:
 
 _FAMILY_FN = {"street": _street, "rooms": _rooms, "corridors": _corridors, "halls": _halls, "warehouse": _warehouse}
 _ASPECT = {"street": 2.0}  # length / width: a street is long (a KITTI view reaches 40 m)
-_SIZE_RANGE = {"street": (25.0, 50.0), "rooms": (10.0, 30.0), "corridors": (15.0, 50.0), "halls": (12.0, 50.0), "warehouse": (12.0, 40.0)}
+_SIZE_RANGE = {"street": (25.0, 50.0), "rooms": (10.0, 30.0), "corridors": (15.0, 50.0), "halls": (12.0, 50.0),
+               "warehouse": (12.0, 40.0)}
 
 
 # ----------------------------------------------------------------------------------------------- free space
