@@ -88,7 +88,7 @@ fflogo_localizer:
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate
-      min_fitness: 0.65  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
+      min_fitness: 0.5  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
       max_inlier_rmse: 0.07  # gate: reject a result whose inlier RMSE (m) is above this
       max_jump_translation: 0.25  # gate: reject a tracking result farther (m) from the prediction than this
       max_jump_rotation_deg: 15.0  # gate: reject a tracking result rotated (deg) from the prediction more than this
@@ -113,7 +113,7 @@ fflogo_localizer:
       odometry_check_max_gap: 0.25  # that check only for frames at most this many s after the last pose
       global_method: "planar"  # global localization: 'ff_logo' (FF on every map crop) or 'planar' (correlative search)
       planar_base_height: 0.0  # LocalizerConfig.planar_base_height (see its comment in fflogo_core)
-      global_min_fitness: 0.7  # LocalizerConfig.global_min_fitness (see its comment in fflogo_core)
+      global_min_fitness: 0.55  # LocalizerConfig.global_min_fitness (see its comment in fflogo_core)
       global_ambiguity_ratio: 0.85  # LocalizerConfig.global_ambiguity_ratio (see its comment in fflogo_core)
       global_max_translation_std: 0.05  # LocalizerConfig.global_max_translation_std (see its comment in fflogo_core)
       global_distinct_distance: 0.5  # LocalizerConfig.global_distinct_distance (see its comment in fflogo_core)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from fflogo_core.localization import LocalizerConfig
+from fflogo_core.geometry import registration_errors
 from fflogo_core.localization.bench import Drive, evaluate, read_drive, run_localizer
 
 DEMO = Path(__file__).resolve().parents[1] / "bags" / "demo" / "demo"
@@ -15,8 +16,8 @@ pytestmark = pytest.mark.skipif(not DEMO.is_dir(), reason="bundled demo bag miss
 
 @pytest.fixture(scope="module")
 def demo() -> Drive:
-    """The first 150 frames (15 s) of the demo drive, with its map and extrinsic."""
-    return read_drive(DEMO, max_frames=150)
+    """The first 170 frames (17 s) of the demo drive, with its map and extrinsic."""
+    return read_drive(DEMO, max_frames=170)
 
 
 def test_short_drive_meets_the_accuracy_targets(demo: Drive) -> None:
@@ -43,3 +44,23 @@ def test_spliced_kidnap_is_detected_and_relocalized(demo: Drive) -> None:
     assert figures["kidnap"]["frames_to_relocalize"] is not None and figures["kidnap"]["frames_to_relocalize"] < 5
     assert figures["unflagged_over_0.3m"] == 0
     assert figures["pose_share_after_first"] == 1.0
+
+
+def test_frames_that_fit_their_true_pose_poorly_stay_tracked(demo: Drive) -> None:
+    # Frames 145-169 of the matcher-stereo demo: the true pose itself fits only 0.57-0.67 of the points in 150-169
+    # (streaks, wall mismatches), below the old 0.65 floor, which lost the track there for 3 s (BENCHMARKS.md,
+    # "The gate on matcher stereo"). The relative tests, not the floor, must decide.
+    from fflogo_core.localization import Localizer
+    from fflogo_core.localization.alignment import score
+    from fflogo_core.localization.localizer import tracking_frame, valid_points
+
+    c = LocalizerConfig(T_base_sensor=demo.T_base_sensor)
+    loc = Localizer(demo.map_points, c)
+    part = demo.frames[145:170]
+    true_fit = [score(loc.map, tracking_frame(valid_points(p, c), c), demo.truth[round(s, 6)], c.eval_distance).fitness
+                for s, p in part[5:]]
+    assert min(true_fit) < 0.62 and np.median(true_fit) < 0.65  # the premise: the truth fits this poorly
+    estimates = [loc.process(p, s) for s, p in part]
+    errors = [registration_errors(e.pose, demo.truth[round(e.stamp, 6)])[1] for e in estimates if e.accepted]
+    assert estimates[0].accepted and len(errors) >= 23, [e.reason for e in estimates if not e.accepted]
+    assert max(errors) < 0.1

@@ -87,8 +87,11 @@ class LocalizerConfig:
     # --- gating ---------------------------------------------------------------------------------------------------
     # fitness/inlier RMSE are evaluated on the final pose at eval_distance (same definition in every mode).
     eval_distance: float = 0.1
-    # On the demo a correct pose scores 0.86-0.99; ICP that slid to a wrong pose 0.3-0.56 (see the report).
-    min_fitness: float = 0.65
+    # A floor only: the relative tests (fitness_drop_ratio, fallback_fitness_ratio against the recent median) catch
+    # a slide. On clean (analytic) stereo a correct pose scores 0.86-0.99 and an ICP slide 0.3-0.56; on matcher stereo
+    # (the bundled demo) the true pose itself scores 0.57-0.92 with the scene, and 0.65 lost 30 of its 200 frames
+    # (BENCHMARKS.md, "The gate on matcher stereo").
+    min_fitness: float = 0.5
     # Inlier RMSE of a correct pose is ~ the stereo noise (4-5 cm) at eval_distance 0.1 m; 0.07 m means "smeared".
     max_inlier_rmse: float = 0.07
     # Jump between refined and predicted pose while tracking. Translation: a wheeled robot cannot change its speed
@@ -152,8 +155,9 @@ class LocalizerConfig:
     global_method: GlobalMethod = "planar"
     planar_base_height: float = 0.0
     # Stricter than tracking: a global pose has no prediction to agree with, so it must explain more of the frame.
-    # On the demo a correct pose scores 0.86-0.99 and the best wrong hypothesis <= 0.6.
-    global_min_fitness: float = 0.7
+    # On the analytic demo a correct pose scores 0.86-0.99 and the best wrong hypothesis <= 0.6; on the matcher demo
+    # the true pose scores down to 0.57, so the ambiguity ratio below does the separating.
+    global_min_fitness: float = 0.55
     # The best distinct runner-up (> global_distinct_distance away) scoring at least this share of the best's
     # fitness makes the place ambiguous: rejected. Correct poses on the demo and the synthetic room beat the
     # runner-up by a ratio of 0.55-0.66; a featureless blob of points fits many places almost equally.
