@@ -84,7 +84,7 @@ fflogo_localizer:
       ff_min_gain: 0.05  # FF per frame: a coarse pose replaces the prediction only when it fits this much better
       logo_patch_points: 150  # LOGO per frame: most points per key-region patch ICP (0 = all)
       icp_max_distance: 0.3  # tracking ICP correspondence distance (m)
-      icp_max_iterations: 10  # tracking ICP iterations
+      icp_max_iterations: 6  # tracking ICP iterations
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate

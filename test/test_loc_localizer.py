@@ -153,8 +153,9 @@ def test_ff_logo_tracking_recovers_a_prediction_far_off(localizer_factory, scene
     te = registration_errors(e.pose, truth)[1]
     if refiner == "ff_logo":
         assert e.accepted and e.mode == "tracking" and te < 0.05
-    else:
-        assert not (e.accepted and te < 0.05)
+    else:  # ICP's tracking cannot; the fallback (FF on the whole crop) may then place it
+        assert not (e.accepted and e.mode == "tracking" and te < 0.05), (e.mode, te)
+        assert not e.accepted or te < 0.05
 
 
 @pytest.mark.parametrize("reacquire", [True, False])

@@ -1,11 +1,12 @@
-"""LOGO tracking on the prebuilt map: recovers a perturbed prediction; falls back to GO on too few patches."""
+"""LOGO tracking on the prebuilt map: recovers a perturbed prediction; falls back to GO on too few patches; the
+batched patch ICP equals one ICP per patch."""
 from __future__ import annotations
 
 import numpy as np
 
 from fflogo_core.config import RegistrationConfig
 from fflogo_core.geometry import finite_points, registration_errors, transform_points, xyz_rpy_to_matrix
-from fflogo_core.localization.alignment import frame_points
+from fflogo_core.localization.alignment import FramePoints, frame_points, icp_point_to_plane, icp_point_to_plane_batch
 from fflogo_core.localization.logo_tracking import logo_track
 from fflogo_core.localization.map import LocalizationMap
 from fflogo_core.localization.synthetic import T_BASE_CAMERA, make_scene
@@ -42,3 +43,23 @@ def test_logo_track_falls_back_to_go_without_enough_patches() -> None:
     T, method = logo_track(lmap, frame, init, RegistrationConfig(min_patch_points=10**6), 0.3, 15, 0.1, 1e-4)
     assert method == "logo->go"
     assert registration_errors(T, T_true)[1] < 0.02
+
+
+def test_batched_patch_icp_equals_one_icp_per_patch() -> None:
+    lmap, frame, T_true = _setup()
+    init = T_true @ xyz_rpy_to_matrix((0.08, -0.05, 0.02), (0.0, 0.01, np.radians(2.0)))
+    rng = np.random.default_rng(3)
+    sizes = [150, 150, 40, 400, 12, 150]  # 12 points: too few matches, that patch stops at init at once
+    patches = [FramePoints(frame.points[i], frame.weights[i]) for i in (rng.choice(len(frame.points), n, replace=False) for n in sizes)]
+    far = FramePoints(frame.points[:50] + 100.0, frame.weights[:50])  # no map within reach: never moves
+    patches.append(far)
+    for args in [(0.3, 10, 0.1, 3e-4), (0.3, 30, None, 1e-6), (0.2, 1, 0.1, 1e-4)]:
+        batch = icp_point_to_plane_batch(lmap, patches, init, *args)
+        single = [icp_point_to_plane(lmap, p, init, *args) for p in patches]
+        assert len(batch) == len(patches)
+        for a, b in zip(batch, single):
+            assert np.allclose(a, b, atol=1e-9), np.abs(a - b).max()
+        assert np.array_equal(batch[-1], init)
+    moved = [registration_errors(T, T_true)[1] for T in icp_point_to_plane_batch(lmap, patches[:2], init, 0.3, 10, 0.1, 3e-4)]
+    assert max(moved) < registration_errors(init, T_true)[1]  # the patches do move towards the truth
+    assert icp_point_to_plane_batch(lmap, [], init, 0.3, 10) == []

@@ -92,6 +92,65 @@ def icp_point_to_plane(
     return T
 
 
+def icp_point_to_plane_batch(
+    lmap: LocalizationMap,
+    patches: list[FramePoints],
+    init: np.ndarray,
+    max_distance: float,
+    max_iterations: int,
+    kernel_scale: float | None = None,
+    min_step: float = 1e-4,
+    damping: float = 1e-6,
+) -> list[np.ndarray]:
+    """icp_point_to_plane of every patch from the same init, run side by side: one KD-tree query and one batched
+    6x6 solve per iteration for all patches still moving (LOGO's key-region ICPs; the same result per patch)."""
+    K = len(patches)
+    T = np.repeat(np.asarray(init, dtype=np.float64)[None], K, axis=0)
+    if K == 0:
+        return []
+    P = np.concatenate([p.points for p in patches])
+    W = np.concatenate([p.weights for p in patches])
+    group = np.repeat(np.arange(K), [len(p.points) for p in patches])
+    active = np.ones(K, dtype=bool)
+    for _ in range(max_iterations):
+        sel = np.flatnonzero(active[group])
+        if not len(sel):
+            break
+        g = group[sel]
+        q = np.einsum("nij,nj->ni", T[g, :3, :3], P[sel]) + T[g, :3, 3]
+        dist, idx = lmap.tree.query(q, k=1, distance_upper_bound=max_distance)
+        ok = np.isfinite(dist)
+        g, q, idx = g[ok], q[ok], idx[ok]
+        n = lmap.normals[idx]
+        r = np.einsum("ij,ij->i", q - lmap.points[idx], n)
+        w = W[sel[ok]]
+        if kernel_scale:
+            w = w * np.where(np.abs(r) < kernel_scale, (1.0 - (r / kernel_scale) ** 2) ** 2, 0.0)
+        moving = active & (np.bincount(g, minlength=K) >= 10) & (np.bincount(g, weights=w > 0, minlength=K) >= 10)
+        active &= moving  # too few matches: that patch stops where it is, as icp_point_to_plane breaks
+        if not moving.any():
+            break
+        keep = moving[g]
+        g, q, n, r, w = g[keep], q[keep], n[keep], r[keep], w[keep]
+        J = point_to_plane_jacobian(q, n, T[g, :3, 3])
+        Jw = J * w[:, None]
+        ks, starts = np.unique(g, return_index=True)  # g is sorted: patches are contiguous
+        H = np.add.reduceat(Jw[:, :, None] * J[:, None, :], starts, axis=0)
+        grad = np.add.reduceat(Jw * r[:, None], starts, axis=0)
+        trace = np.maximum(np.trace(H, axis1=1, axis2=2) / 6.0, 1e-12)
+        H[:, np.arange(6), np.arange(6)] += damping * trace[:, None]
+        delta = -np.linalg.solve(H, grad[:, :, None])[:, :, 0]
+        R = Rotation.from_rotvec(delta[:, 3:]).as_matrix()
+        c = T[ks, :3, 3]
+        step = np.repeat(np.eye(4)[None], len(ks), axis=0)
+        step[:, :3, :3] = R
+        step[:, :3, 3] = c - np.einsum("kij,kj->ki", R, c) + delta[:, :3]
+        T[ks] = step @ T[ks]
+        done = (np.linalg.norm(delta[:, :3], axis=1) < min_step) & (np.linalg.norm(delta[:, 3:], axis=1) < min_step)
+        active[ks[done]] = False
+    return list(T)
+
+
 def footprint(pose: np.ndarray, points: np.ndarray, margin: float, max_radius: float) -> tuple[np.ndarray, float]:
     """Centre and radius (+ margin, capped) of the frame's points placed in the map by pose."""
     moved = transform_points(pose, points)

@@ -77,9 +77,11 @@ class LocalizerConfig:
     # needs a few hundred points; the fused pose is then polished on the whole frame (registration.logo_polish).
     logo_patch_points: int = 150
     # Point-to-plane ICP: correspondences within icp_max_distance; a constant-velocity prediction is a few cm off,
-    # so 0.3 m captures it with margin and 10 iterations converge (relative-change stop ends most earlier).
+    # so 0.3 m captures it with margin. 6 iterations: on matcher stereo the steps rarely fall below icp_min_step (the
+    # noise keeps them jittering), so every ICP ran its full count; 6 against 10 cost nothing in accuracy on either
+    # demo and cut the frame time (BENCHMARKS.md, "The gate on matcher stereo").
     icp_max_distance: float = 0.3
-    icp_max_iterations: int = 10
+    icp_max_iterations: int = 6
     icp_min_step: float = 3e-4  # stop when a Gauss-Newton step moves < 0.3 mm / 0.3 mrad
     # Tukey robust kernel scale (m): stereo outliers (mismatches, edges) beyond ~3 sigma get zero weight.
     icp_kernel_scale: float = 0.1

@@ -17,7 +17,7 @@ from ..fusion import fuse_local_transforms
 from ..keyregions import key_regions
 from ..refine import delta_from, point_to_plane_eig_ratio
 from ..geometry import transform_points
-from .alignment import FramePoints, icp_point_to_plane
+from .alignment import FramePoints, icp_point_to_plane, icp_point_to_plane_batch
 from .map import LocalizationMap
 
 log = logging.getLogger(__name__)
@@ -49,12 +49,15 @@ def logo_track(
     regions = key_regions(frame.points, reg.num_keypoints, reg.patch_radius_factor)
     keypoints, transforms, weights = [], [], []
     rng = np.random.default_rng(0)
+    usable, patches = [], []
     for k, full in zip(regions.keypoint_idx, regions.patches):
         if reg.min_patch_check and len(full) < reg.min_patch_points:
             continue
         idx = np.sort(rng.choice(full, patch_points, replace=False)) if 0 < patch_points < len(full) else full
-        patch = FramePoints(frame.points[idx], frame.weights[idx])
-        T = icp_point_to_plane(lmap, patch, init, max_distance, max_iterations, kernel_scale, min_step)
+        usable.append((k, full))
+        patches.append(FramePoints(frame.points[idx], frame.weights[idx]))
+    solved = icp_point_to_plane_batch(lmap, patches, init, max_distance, max_iterations, kernel_scale, min_step)
+    for (k, full), patch, T in zip(usable, patches, solved):
         fitness, ratio = _patch_check(lmap, patch, T, max_distance)
         # fitness weighting counts inliers here: a 30-point rim patch must not outvote the 1500-point centre patch
         weight = fitness * len(full) if reg.patch_weighting == "fitness" else 1.0
