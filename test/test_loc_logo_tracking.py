@@ -1,5 +1,5 @@
 """LOGO tracking on the prebuilt map: recovers a perturbed prediction; falls back to GO on too few patches; the
-batched patch ICP equals one ICP per patch."""
+patches of the batched ICP do not disturb each other."""
 from __future__ import annotations
 
 import numpy as np
@@ -45,7 +45,7 @@ def test_logo_track_falls_back_to_go_without_enough_patches() -> None:
     assert registration_errors(T, T_true)[1] < 0.02
 
 
-def test_batched_patch_icp_equals_one_icp_per_patch() -> None:
+def test_batched_patch_icp_equals_each_patch_alone() -> None:
     lmap, frame, T_true = _setup()
     init = T_true @ xyz_rpy_to_matrix((0.08, -0.05, 0.02), (0.0, 0.01, np.radians(2.0)))
     rng = np.random.default_rng(3)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..geometry import make_transform, transform_points
+from ..geometry import transform_points
 from .covariance import point_to_plane_covariance, point_to_plane_jacobian
 from .map import LocalizationMap
 
@@ -43,53 +43,9 @@ def frame_points(points_base: np.ndarray, ranges: np.ndarray, sigma0: float, k_r
     return FramePoints(points_base, w / max(float(w.mean()), 1e-12))
 
 
-def _step(points: np.ndarray, normals: np.ndarray, resid: np.ndarray, weights: np.ndarray, center: np.ndarray, damping: float) -> np.ndarray:
-    """One weighted Gauss-Newton step (dt, dtheta) of the point-to-plane residuals."""
-    J = point_to_plane_jacobian(points, normals, center)
-    Jw = J * weights[:, None]
-    H = Jw.T @ J
-    g = Jw.T @ resid
-    H[np.diag_indices(6)] += damping * max(float(np.trace(H)) / 6.0, 1e-12)
-    return -np.linalg.solve(H, g)
-
-
-def _apply(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """Left-apply a perturbation (dt, dtheta) about T's position: p' = R_d (p - c) + c + dt."""
-    c = T[:3, 3]
-    R = Rotation.from_rotvec(delta[3:]).as_matrix()
-    return make_transform(R, c - R @ c + delta[:3]) @ T
-
-
-def icp_point_to_plane(
-    lmap: LocalizationMap,
-    frame: FramePoints,
-    init: np.ndarray,
-    max_distance: float,
-    max_iterations: int,
-    kernel_scale: float | None = None,
-    min_step: float = 1e-4,
-    damping: float = 1e-6,
-) -> np.ndarray:
-    """Weighted point-to-plane ICP of the frame onto the map from init; stops when a step moves < min_step."""
-    T = np.array(init, dtype=np.float64)
-    for _ in range(max_iterations):
-        q = transform_points(T, frame.points)
-        dist, idx = lmap.tree.query(q, k=1, distance_upper_bound=max_distance)
-        ok = np.isfinite(dist)
-        if ok.sum() < 10:
-            break
-        q, n = q[ok], lmap.normals[idx[ok]]
-        r = np.einsum("ij,ij->i", q - lmap.points[idx[ok]], n)
-        w = frame.weights[ok]
-        if kernel_scale:
-            w = w * np.where(np.abs(r) < kernel_scale, (1.0 - (r / kernel_scale) ** 2) ** 2, 0.0)
-        if np.count_nonzero(w) < 10:
-            break
-        delta = _step(q, n, r, w, T[:3, 3], damping)
-        T = _apply(T, delta)
-        if np.linalg.norm(delta[:3]) < min_step and np.linalg.norm(delta[3:]) < min_step:
-            break
-    return T
+def icp_point_to_plane(lmap: LocalizationMap, frame: FramePoints, init: np.ndarray, *settings: float | None) -> np.ndarray:
+    """Weighted point-to-plane ICP of one frame onto the map from init (settings as icp_point_to_plane_batch)."""
+    return icp_point_to_plane_batch(lmap, [frame], init, *settings)[0]
 
 
 def icp_point_to_plane_batch(
@@ -102,8 +58,9 @@ def icp_point_to_plane_batch(
     min_step: float = 1e-4,
     damping: float = 1e-6,
 ) -> list[np.ndarray]:
-    """icp_point_to_plane of every patch from the same init, run side by side: one KD-tree query and one batched
-    6x6 solve per iteration for all patches still moving (LOGO's key-region ICPs; the same result per patch)."""
+    """Weighted point-to-plane ICP of each patch onto the map from the same init, side by side: one KD-tree query and
+    one batched 6x6 Gauss-Newton solve per iteration for the patches still moving. A patch stops when a step moves
+    < min_step, or where it is when fewer than 10 of its points match within max_distance (LOGO's key regions)."""
     K = len(patches)
     T = np.repeat(np.asarray(init, dtype=np.float64)[None], K, axis=0)
     if K == 0:
