@@ -86,6 +86,7 @@ fflogo_localizer:
       icp_max_distance: 0.3  # tracking ICP correspondence distance (m)
       icp_max_iterations: 6  # tracking ICP iterations
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)
+      polish_icp_iterations: 20  # ICP iterations per stage of the coarse-to-fine polish of global, fallback and check hypotheses
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate
       min_fitness: 0.5  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
@@ -103,6 +104,7 @@ fflogo_localizer:
       fallback_spin_step_deg: 45.0  # fallback 'ff' also tries the prediction turned in place by multiples of this (deg; 0 = off)
       fallback_max_jump_translation: 1.0  # gate for the FF-LOGO fallback on the crop: max jump (m)
       fallback_max_jump_rotation_deg: 180.0  # gate for the FF-LOGO fallback on the crop: max jump (deg)
+      jump_check_radius: 3.0  # a pose beyond the tracking jump limits (max_jump_*) is flagged as ambiguous when the global search within this radius (m) of the prediction finds a distinct, better-fitting pose (0 = off)
       reacquire_gap: 0.5  # a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction
       reacquire_max_radius: 10.0  # largest radius (m) of that search
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized

@@ -8,7 +8,7 @@ import pytest
 
 from fflogo_core.localization import LocalizerConfig
 from fflogo_core.geometry import registration_errors
-from fflogo_core.localization.bench import Drive, evaluate, read_drive, run_localizer
+from fflogo_core.localization.bench import Drive, evaluate, read_drive, run_localizer, truth_fitness
 
 DEMO = Path(__file__).resolve().parents[1] / "bags" / "demo" / "demo"
 pytestmark = pytest.mark.skipif(not DEMO.is_dir(), reason="bundled demo bag missing")
@@ -51,16 +51,27 @@ def test_frames_that_fit_their_true_pose_poorly_stay_tracked(demo: Drive) -> Non
     # (streaks, wall mismatches), below the old 0.65 floor, which lost the track there for 3 s (BENCHMARKS.md,
     # "The gate on matcher stereo"). The relative tests, not the floor, must decide.
     from fflogo_core.localization import Localizer
-    from fflogo_core.localization.alignment import score
-    from fflogo_core.localization.localizer import tracking_frame, valid_points
 
-    c = LocalizerConfig(T_base_sensor=demo.T_base_sensor)
-    loc = Localizer(demo.map_points, c)
+    loc = Localizer(demo.map_points, LocalizerConfig(T_base_sensor=demo.T_base_sensor))
     part = demo.frames[145:170]
-    true_fit = [score(loc.map, tracking_frame(valid_points(p, c), c), demo.truth[round(s, 6)], c.eval_distance).fitness
-                for s, p in part[5:]]
-    assert min(true_fit) < 0.62 and np.median(true_fit) < 0.65  # the premise: the truth fits this poorly
+    true_fit = truth_fitness(Drive(part[5:], demo.truth, demo.T_base_sensor, demo.map_points), loc)
+    # the premise: the truth fits this poorly
+    assert true_fit["frames"] == 20 and true_fit["min"] < 0.62 and true_fit["median"] < 0.65
+    assert true_fit["below_0.65"] > true_fit["below_min_fitness"]
     estimates = [loc.process(p, s) for s, p in part]
     errors = [registration_errors(e.pose, demo.truth[round(e.stamp, 6)])[1] for e in estimates if e.accepted]
     assert estimates[0].accepted and len(errors) >= 23, [e.reason for e in estimates if not e.accepted]
     assert max(errors) < 0.1
+
+
+def test_an_alias_after_a_jump_of_matcher_stereo_is_flagged(demo: Drive) -> None:
+    # The input jumps 1.9 m at frames 7 and 21 (fflogo_core.localization.jumps, seed 0). On matcher stereo the 'ff'
+    # fallback at frame 21 finds a look-alike 2.45 m off at 0.90 of the recent fitness, past fallback_fitness_ratio,
+    # and tracking followed it (frames 21-23 here were accepted 2.4-2.6 m off with jump_check_radius 0). The
+    # check finds the true pose fitting better (0.88 against 0.76) within 3 m and flags the frame as ambiguous.
+    from fflogo_core.localization.jumps import run_jumps
+
+    part = Drive(demo.frames[:24], demo.truth, demo.T_base_sensor, demo.map_points)
+    run = run_jumps(part, LocalizerConfig(T_base_sensor=part.T_base_sensor), seed=0)
+    assert not run.wrong and run.worst < 0.3, run.wrong
+    assert run.accepted_after_jump.get(0, 0) >= 10  # the first jump (frame 7) is relocalized and tracked

@@ -1,7 +1,7 @@
 """Localizer benchmark on a simulated drive bag: accuracy, latency, and small_gicp GICP tracking on the same frames.
 
     python -m fflogo_core.localization.bench bags/demo/demo [more bags] [--variant NAME:key=value,...] [--gicp]
-        [--frames N] [--json out.json]
+        [--frames N] [--truth-fitness] [--json out.json]
 
 A variant's key `prior=odometry` predicts from the bag's wheel odometry (`fflogo simulate bag --odometry`).
 
@@ -22,7 +22,8 @@ import yaml
 from ..geometry import finite_points, pose_to_matrix, registration_errors, transform_points
 from ..io import read_cloud
 from .config import LocalizerConfig
-from .localizer import Estimate, Localizer
+from .alignment import score
+from .localizer import Estimate, Localizer, tracking_frame, valid_points
 from .motion import MotionModel
 from .odometry import OdometryBuffer
 
@@ -155,6 +156,9 @@ def evaluate(drive: Drive, estimates: list[Estimate]) -> dict:
         "frame_latency_s": {"p50": float(np.percentile([r[1].latency for r in after[1:]], 50)) if len(after) > 1 else float("nan"),
                             "p95": float(np.percentile([r[1].latency for r in after[1:]], 95)) if len(after) > 1 else float("nan")},
         "modes": {m: sum(r[1].mode == m and r[1].accepted for r in rows) for m in ("global", "tracking", "fallback")},
+        "jump_checks": _stats([r[1].timings["jump_check"] for r in rows if "jump_check" in r[1].timings]),
+        "jump_checks_run": sum("jump_check" in r[1].timings for r in rows),
+        "flagged_ambiguous": sum("ambiguous" in r[1].reason for r in rows if not r[1].accepted),
     }
     if drive.kidnap_frame is not None:
         k = drive.kidnap_frame
@@ -178,6 +182,17 @@ def evaluate_gicp(drive: Drive, results: list[tuple[int, np.ndarray, float]]) ->
             "tracking_latency_s": {"p50": float(np.percentile(lat, 50)), "p95": float(np.percentile(lat, 95))}}
 
 
+def truth_fitness(drive: Drive, loc: Localizer) -> dict:
+    """Fitness (at eval_distance, on the tracking frame, as the gate sees it) of each frame's ground-truth pose."""
+    c = loc.cfg
+    fits = [score(loc.map, tracking_frame(valid_points(pts, c), c), drive.truth[round(stamp, 6)], c.eval_distance).fitness
+            for stamp, pts in drive.frames if round(stamp, 6) in drive.truth]
+    a = np.asarray(fits)
+    return {"frames": len(fits), "min": float(a.min()), "p5": float(np.percentile(a, 5)), "median": float(np.median(a)),
+            "max": float(a.max()), "below_min_fitness": int((a < c.min_fitness).sum()), "min_fitness": c.min_fitness,
+            "below_0.65": int((a < 0.65).sum()), "below_0.7": int((a < 0.7).sum())}
+
+
 def _row(label: str, d: dict, accepted: str) -> str:
     """One markdown row: frames, accepted, TE / RE, latency."""
     t, r, lat = d["te_m"], d["re_deg"], d["tracking_latency_s"]
@@ -195,7 +210,8 @@ def _notes(label: str, loc: dict) -> str:
     text = (f"- {label}: first localized frame {loc['first_localized_frame']}; accepted after it "
             f"{100 * loc['accepted_share_after_first']:.1f} %; accepted > 0.3 m off: {loc['unflagged_over_0.3m']}; "
             f"modes {loc['modes']}; every frame p50 {1e3 * f['p50']:.1f} / p95 {1e3 * f['p95']:.1f} ms; "
-            f"global median {g['median']:.2f} s")
+            f"global median {g['median']:.2f} s; jump checks {loc['jump_checks_run']} (median "
+            f"{loc['jump_checks']['median']:.2f} s), flagged as ambiguous (jump check or global) {loc['flagged_ambiguous']}")
     if "kidnap" in loc:
         text += f"; kidnap at frame {loc['kidnap']['frame']}: relocalized after {loc['kidnap']['frames_to_relocalize']} frames"
     return text
@@ -241,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=1,
                     help="every Nth frame only (as a node too slow for the camera rate sees them)")
     ap.add_argument("--gicp", action="store_true", help="also run small_gicp GICP tracking on the same frames")
+    ap.add_argument("--truth-fitness", action="store_true",
+                    help="also print the fitness of each frame's ground-truth pose (what a correct pose can score)")
     ap.add_argument("--json", default=None, help="write the figures as JSON here")
     ap.add_argument("--variant", action="append", default=None, metavar="NAME:KEY=VALUE,...",
                     help="a LocalizerConfig variant (YAML values), repeatable; default: " + " ".join(DEFAULT_VARIANTS))
@@ -254,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         drive.frames = drive.frames[:: max(args.stride, 1)]
         if drive.kidnap_frame is not None:
             drive.kidnap_frame = -(-drive.kidnap_frame // max(args.stride, 1))  # the first kept frame after it
-        runs, setup = {}, {}
+        runs, setup, truth = {}, {}, None
         for name, over in variants:
             over = dict(over)
             odometry = over.pop("prior", "velocity") == "odometry"
@@ -266,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
             loc = Localizer(drive.map_points, cfg)
             setup[name] = f"{time.perf_counter() - t:.1f} s (FF descriptors {loc.descriptor_seconds:.1f} s)"
             runs[name] = evaluate(drive, process_frames(loc, drive, odometry))
+            if args.truth_fitness and truth is None:
+                truth = truth_fitness(drive, loc)
         gicp = None
         first = next(iter(runs.values()))["first_localized_frame"]
         if args.gicp and first is not None:
@@ -274,8 +294,13 @@ def main(argv: list[str] | None = None) -> int:
             T0 = drive.truth.get(round(drive.frames[first][0], 6))
             gicp = evaluate_gicp(drive, run_gicp(sub, T0, LocalizerConfig(T_base_sensor=drive.T_base_sensor), start=first + 1))
         label = f"{Path(bag).parent.name}/{Path(bag).name}" + (f" every {args.stride}th frame" if args.stride > 1 else "")
-        print(format_table(label, runs, gicp, setup) + "\n", flush=True)
-        report[label] = {"runs": runs, "gicp": gicp}
+        text = format_table(label, runs, gicp, setup)
+        if truth is not None:
+            text += (f"\n- true pose fitness ({truth['frames']} frames): min {truth['min']:.3f} / p5 {truth['p5']:.3f} / "
+                     f"median {truth['median']:.3f} / max {truth['max']:.3f}; below min_fitness {truth['min_fitness']}: "
+                     f"{truth['below_min_fitness']}, below 0.65: {truth['below_0.65']}, below 0.7: {truth['below_0.7']}")
+        print(text + "\n", flush=True)
+        report[label] = {"runs": runs, "gicp": gicp, "truth_fitness": truth}
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
     return 0

@@ -83,6 +83,10 @@ class LocalizerConfig:
     icp_max_distance: float = 0.3
     icp_max_iterations: int = 6
     icp_min_step: float = 3e-4  # stop when a Gauss-Newton step moves < 0.3 mm / 0.3 mrad
+    # The coarse-to-fine ICP polish of global, fallback and check hypotheses (each of its two stages): they start a
+    # voxel to a metre off, so they get more than tracking (20 as before tracking went to 6: with 12, a global pose
+    # on the analytic demo stopped 0.32 m off).
+    polish_icp_iterations: int = 20
     # Tukey robust kernel scale (m): stereo outliers (mismatches, edges) beyond ~3 sigma get zero weight.
     icp_kernel_scale: float = 0.1
 
@@ -129,6 +133,13 @@ class LocalizerConfig:
     # Any rotation: a wheeled robot spins in place faster than the constant-velocity model follows (the simulated
     # drives turn 76 deg and 180 deg between two frames); the fitness gates still apply.
     fallback_max_jump_rotation_deg: float = 180.0
+    # A pose that moved beyond max_jump_translation / max_jump_rotation_deg from the prediction (a fallback, or
+    # tracking after a gap widened its limits) is checked against the global search within this radius of the
+    # prediction: a distinct pose (> global_distinct_distance away) that fits better makes it ambiguous, and the
+    # frame is flagged. On matcher stereo an alias after a 1.9 m jump of the input reaches 0.90 of the recent
+    # fitness, past fallback_fitness_ratio, while the true pose 1.9 m away fits better still (BENCHMARKS.md, "The
+    # gate on matcher stereo"). 0: off.
+    jump_check_radius: float = 3.0
     # A frame that tracking cannot place reacquire_gap s or more after the last accepted pose (frames dropped during
     # a global search, an occlusion) runs the global search around the prediction, within max_speed x gap +
     # crop_margin (at most reacquire_max_radius): the track resumes on the newest frame, not on a stale one.

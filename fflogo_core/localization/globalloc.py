@@ -89,13 +89,20 @@ class GlobalLocalizer:
         c = self.cfg
         T = T0
         for dist, kernel in ((4.0 * c.icp_max_distance, 4.0 * c.icp_kernel_scale), (c.icp_max_distance, c.icp_kernel_scale)):
-            T = icp_point_to_plane(self.map, frame, T, dist, 2 * c.icp_max_iterations, kernel, c.icp_min_step)
+            T = icp_point_to_plane(self.map, frame, T, dist, c.polish_icp_iterations, kernel, c.icp_min_step)
         return score(self.map, frame, T, c.eval_distance)
 
     def localize(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
                  ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, str]:
         """Best accepted alignment (or None) and a one-line account of the search (ff_frame: the frame's FF
         descriptors, for 'ff_logo'; radius: search radius around initial_pose, default global_initial_pose_radius)."""
+        hyps = self.hypotheses(fine_points, frame, initial_pose, ff_frame, radius)
+        best, why = self._best(hyps)
+        return best, f"{len(hyps)} hypotheses: {why}"
+
+    def hypotheses(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
+                   ff_frame: Described | None = None, radius: float | None = None) -> list[Alignment]:
+        """Every polished hypothesis of the search (near initial_pose within radius when given), ungated."""
         c = self.cfg
         radius = c.global_initial_pose_radius if radius is None else radius
         seeds: list[np.ndarray] = [] if initial_pose is None else [initial_pose]
@@ -106,9 +113,7 @@ class GlobalLocalizer:
         elif ff_frame is not None:
             seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
         hyps = [self.polish(frame, T) for T in seeds]
-        hyps += self._ff_logo(fine_points, frame, hyps, initial_pose)
-        best, why = self._best(hyps)
-        return best, f"{len(hyps)} hypotheses: {why}"
+        return hyps + self._ff_logo(fine_points, frame, hyps, initial_pose)
 
     def local_hypotheses(self, fine_points: np.ndarray, prediction: np.ndarray, radius: float, count: int) -> list[np.ndarray]:
         """The prediction and the best correlative-search poses within radius of it (all yaws)."""

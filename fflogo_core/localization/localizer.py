@@ -4,8 +4,9 @@ States: no pose / lost -> global localization (whole map, or near an initial pos
 constant-velocity model and refine (default FF-LOGO: FF of the frame against the cached descriptors of the map crop
 under the predicted footprint, LOGO from the best-fitting of the FF coarse poses and the prediction; or LOGO / ICP
 from the prediction alone), gate; a rejected refinement falls back (default: FF on the whole predicted crop plus
-in-place spins; or the planar search, or the full pipeline on the crop), gated with a looser jump limit; a frame
-tracking cannot place after a gap re-searches around the prediction; after
+in-place spins; or the planar search, or the full pipeline on the crop), gated with a looser jump limit; a pose that
+moved beyond the base tracking limits is flagged as ambiguous if the search within jump_check_radius finds a distinct
+pose that fits better; a frame tracking cannot place after a gap re-searches around the prediction; after
 `max_consecutive_rejections` rejections in a row the localizer declares itself lost and runs global localization on
 that same frame. A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
@@ -259,7 +260,7 @@ class Localizer:
         verdict = gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction, al.covariance)
         usual = float(np.median(self._recent_fitness)) if self._recent_fitness else 0.0
         if verdict.accepted and al.fitness >= c.fitness_consistency * usual:
-            return al, "tracking", ""
+            return self._checked(sensor, frame, prediction, al, "tracking", timings)
         why = verdict.reason or f"fitness {al.fitness:.3f} < {c.fitness_consistency:.2f} x recent {usual:.3f}"
         candidates: list[tuple[Alignment, Mode]] = [(al, "tracking")] if verdict.accepted else []
         reasons = [f"tracking: {why}"]
@@ -283,7 +284,33 @@ class Localizer:
         ratio = c.fallback_fitness_ratio if mode == "fallback" else c.fitness_drop_ratio
         if best.fitness < ratio * usual:  # a kidnap or jump often leaves a poor fit, or an alias, near the old place
             return None, mode, f"{mode} fitness {best.fitness:.3f} < {ratio:.2f} x recent {usual:.3f}"
-        return best, mode, ""
+        return self._checked(sensor, frame, prediction, best, mode, timings)
+
+    def _checked(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, al: Alignment, mode: Mode,
+                 timings: dict[str, float]) -> tuple[Alignment | None, Mode, str]:
+        """(al, mode, '') unless al moved beyond the base tracking jump limits and a distinct pose nearby fits better."""
+        c = self.cfg
+        if gate(self._thresholds(c.max_jump_translation, c.max_jump_rotation_deg), 1.0, 0.0, al.pose, prediction).accepted:
+            return al, mode, ""
+        t = time.perf_counter()
+        why = self._better_elsewhere(sensor, frame, prediction, al)
+        timings["jump_check"] = time.perf_counter() - t
+        return (None, mode, why) if why else (al, mode, "")
+
+    def _better_elsewhere(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, pose: Alignment) -> str:
+        """Why a pose that jumped from the prediction is ambiguous: the global search within jump_check_radius of
+        the prediction has a distinct pose that fits better; '' when none does."""
+        c = self.cfg
+        if c.jump_check_radius <= 0:
+            return ""
+        hyps = self.global_localizer.hypotheses(self._fine(sensor), frame, prediction, self._search_ff(frame), c.jump_check_radius)
+        better = [(h.fitness, pose_jump(h.pose, pose.pose)[0]) for h in hyps if h.fitness > pose.fitness]
+        apart = [(f, d) for f, d in better if d > c.global_distinct_distance]
+        if not apart:
+            return ""
+        fit, dist = max(apart)
+        log.info("pose ambiguous: fitness %.3f vs %.3f at %.2f m", pose.fitness, fit, dist)
+        return f"ambiguous: fitness {pose.fitness:.3f} < {fit:.3f} of a pose {dist:.2f} m away"
 
     def _fallback(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray) -> Alignment | None:
         """Best polished hypothesis near the prediction: FF on the crop (cached descriptors), the local correlative
