@@ -192,6 +192,21 @@ def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_fac
     assert loc.catch_up(frames[:2]) == []  # older than the last pose
 
 
+def test_catch_up_after_a_gap_runs_the_full_tracking_path(localizer_factory, scene: SyntheticScene) -> None:
+    """The oldest kept frame arrives 1 s after the global pose, the robot 0.6 m further on: beyond the catch-up ICP's
+    reach (0.3 m) from that pose, so the frame takes the full tracking path (FF-LOGO, fallback, checks) and the
+    contiguous frames after it the quick ICP; all are placed right. (ICP alone slid 0.64 m off on the matcher demo.)"""
+    loc = localizer_factory()
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 16, 0.0, v=0.6)
+    rng = np.random.default_rng(22)
+    first = next(i for i, (stamp, T) in enumerate(poses[:3]) if loc.process(scene.frame(T, rng), stamp).accepted)
+    later = poses[first + 10:first + 14]
+    out = loc.catch_up([(scene.frame(T, rng), stamp, None) for stamp, T in later])
+    assert len(out) == 4 and all(e.accepted for e in out), [e.reason for e in out]
+    assert "refine" in out[0].timings and all("refine" not in e.timings for e in out[1:])
+    assert all(registration_errors(e.pose, T)[1] < 0.05 for e, (_, T) in zip(out, later))
+
+
 @pytest.mark.slow
 def test_sudden_input_jumps_never_accept_an_alias(analytic_demo: Path) -> None:
     """The demo's frames, with the input jumping 1.9 m (and turning) every 14 frames, as if the robot were carried

@@ -160,8 +160,9 @@ class Localizer:
 
     def catch_up(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> list[Estimate]:
         """Track quickly through frames that arrived while a global search ran (oldest first; point-to-plane ICP from
-        the prediction, the tracking gate, no FF and no fallback), so that the next frame is tracked from a fresh
-        pose, not one seconds old. Stops at the first frame the gate rejects; returns the estimates made."""
+        the prediction and the tracking gate, or the full tracking path for a frame more than reacquire_gap after the
+        last pose), so that the next frame is tracked from a fresh pose, not one seconds old. Stops at the first frame
+        that is rejected; returns the estimates made."""
         c = self.cfg
         out: list[Estimate] = []
         with self._lock:
@@ -171,16 +172,25 @@ class Localizer:
                 prediction = self.motion.predict(stamp, odom)
                 if self._lost or prediction is None or (self._last_stamp is not None and stamp <= self._last_stamp):
                     break
-                frame = self._frame(self._valid(points))
+                sensor = self._valid(points)
+                frame = self._frame(sensor)
                 if len(frame.points) < c.min_frame_points:
                     continue
-                args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
-                T = icp_point_to_plane(self.map, frame, prediction, *args)
-                al = score(self.map, frame, T, c.eval_distance)
-                if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
-                            al.covariance).accepted:
-                    break
-                est = self._accept(al, stamp, "tracking", len(frame.points), {"catch_up": time.perf_counter() - t0})
+                timings: dict[str, float] = {}
+                if self._last_stamp is not None and stamp - self._last_stamp > c.reacquire_gap:
+                    # the oldest kept frame can be seconds after the global pose, beyond ICP's reach from it (on the
+                    # matcher demo ICP slid 0.64 m off and was accepted): the full tracking path, checks included
+                    al, _, _ = self._track(sensor, frame, prediction, stamp, timings)
+                    if al is None:
+                        break
+                else:
+                    args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
+                    T = icp_point_to_plane(self.map, frame, prediction, *args)
+                    al = score(self.map, frame, T, c.eval_distance)
+                    if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
+                                al.covariance).accepted:
+                        break
+                est = self._accept(al, stamp, "tracking", len(frame.points), {**timings, "catch_up": time.perf_counter() - t0})
                 est.latency = time.perf_counter() - t0
                 out.append(est)
         return out
