@@ -357,6 +357,15 @@ def _single_row(c: Ctx) -> PointCloud2:
     return m
 
 
+def _row_step_huge(c: Ctx) -> PointCloud2:
+    """The frame in at least two rows (an unorganised cloud split in two) with a row_step of 2^32-1: truncated."""
+    m = c.msg()
+    if m.height <= 1 and m.width >= 2:
+        m.width, m.height = m.width // 2, 2
+    m.row_step = 2**32 - 1
+    return m
+
+
 def _dense_lie(c: Ctx) -> PointCloud2:
     """The frame (with NaN pixels) claiming is_dense."""
     m = c.msg()
@@ -498,7 +507,7 @@ def cloud_categories() -> dict[str, CloudCategory]:
           note="width*height ~ 4.6e18 points, 8 B of data"),
         C("size_overflow_wrap", pc.BAD_ROW_STEP, _set(width=2**32 - 1, height=2**32 - 1, row_step=2**32 - 1, data=bytes(64)),
           note="row_step 2^32-1 < width*point_step: no 32-bit wrap-around"),
-        C("row_step_huge", pc.TRUNCATED, _set(row_step=2**32 - 1)),
+        C("row_step_huge", pc.TRUNCATED, _row_step_huge, note="unorganised frames split into two rows first"),
         C("row_step_huge_single_row", VALID, _single_row, slot=GOOD_SLOT, note="one row: row_step is never stepped"),
         C("fields_duplicate_names", VALID, _duplicate_fields, slot=GOOD_SLOT, note="the last of a name wins (same layout)"),
         C("fields_10k_extra", VALID, _many_fields, slot=GOOD_SLOT, note="10,000 extra fields"),
