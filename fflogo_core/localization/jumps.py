@@ -3,6 +3,7 @@ m in a random direction and turned by a random yaw. The moved frame is exactly w
 T_true @ jump^-1, so every accepted pose can be checked; a localizer must flag, never accept, a look-alike.
 
     python -m fflogo_core.localization.jumps bags/demo/demo [--seed 0] [--frames N] [--variant NAME:key=value,...]
+        [--per-frame]
 """
 from __future__ import annotations
 
@@ -28,6 +29,8 @@ class JumpRun:
     wrong: list[tuple[int, str, float, float]] = field(default_factory=list)  # (frame, mode, error m, fitness)
     worst: float = 0.0
     accepted_after_jump: dict[int, int] = field(default_factory=dict)
+    jump_checks: list[float] = field(default_factory=list)  # seconds of each jump check that ran
+    lines: list[str] = field(default_factory=list)  # one per frame: status, mode, fitness, error, reason
 
 
 def run_jumps(drive: Drive, config: LocalizerConfig, seed: int = 0, period: int = 14, distance: float = 1.9) -> JumpRun:
@@ -39,9 +42,13 @@ def run_jumps(drive: Drive, config: LocalizerConfig, seed: int = 0, period: int 
             a, yaw = rng.uniform(0, 2 * np.pi), rng.uniform(-np.pi, np.pi)
             jump = xyz_rpy_to_matrix((distance * np.cos(a), distance * np.sin(a), 0.0), (0.0, 0.0, yaw)) @ jump
         est = loc.process(transform_points(invert(T_bs) @ jump @ T_bs, points), stamp)
+        truth = drive.truth[round(stamp, 6)] @ invert(jump)
+        te = registration_errors(est.pose, truth)[1] if est.pose is not None else float("nan")
+        if "jump_check" in est.timings:
+            out.jump_checks.append(est.timings["jump_check"])
+        out.lines.append(f"{i:4d} {est.status:9s} {est.mode:9s} fitness {est.fitness:.3f} error {te:.2f} m {est.reason}")
         if not est.accepted:
             continue
-        te = registration_errors(est.pose, drive.truth[round(stamp, 6)] @ invert(jump))[1]
         out.accepted += 1
         out.worst = max(out.worst, te)
         k = (i - period // 2) // period
@@ -61,17 +68,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--distance", type=float, default=1.9, help="jump length (m)")
     ap.add_argument("--variant", action="append", default=None, metavar="NAME:KEY=VALUE,...",
                     help="LocalizerConfig variant, repeatable (default: the shipped config)")
+    ap.add_argument("--per-frame", action="store_true", help="also print every frame's status, fitness, error, reason")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     drive = read_drive(args.bag, args.frames)
     print(f"{args.bag}: {len(drive.frames)} frames, a {args.distance} m jump every {args.period}, seed {args.seed}\n")
-    print("| variant | accepted | accepted > 0.3 m off | worst accepted error (m) | wrong frames (mode, error m, fitness) |")
-    print("|---|---|---|---|---|")
+    print("| variant | accepted | accepted > 0.3 m off | worst accepted error (m) | jump checks (median s) "
+          "| wrong frames (mode, error m, fitness) |")
+    print("|---|---|---|---|---|---|")
+    per_frame = []
     for name, over in [parse_variant(v) for v in (args.variant or ["shipped:"])]:
         r = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor, **over), args.seed, args.period,
                       args.distance)
         wrong = ", ".join(f"{i} ({m}, {te:.2f}, {f:.2f})" for i, m, te, f in r.wrong[:6]) + (" ..." if len(r.wrong) > 6 else "")
-        print(f"| {name} | {r.accepted} | {len(r.wrong)} | {r.worst:.3f} | {wrong} |", flush=True)
+        checks = f"{len(r.jump_checks)} ({np.median(r.jump_checks):.2f})" if r.jump_checks else "0"
+        print(f"| {name} | {r.accepted} | {len(r.wrong)} | {r.worst:.3f} | {checks} | {wrong} |", flush=True)
+        per_frame.append((name, r.lines))
+    for name, lines in per_frame if args.per_frame else ():
+        print(f"\n{name}: frame, status, mode, fitness, error, reason\n" + "\n".join(lines))
     return 0
 
 

@@ -314,8 +314,8 @@ class Localizer:
         if c.jump_check_radius <= 0:
             return ""
         hyps = self.global_localizer.hypotheses(self._fine(sensor), frame, prediction, self._search_ff(frame), c.jump_check_radius)
-        better = [(h.fitness, pose_jump(h.pose, pose.pose)[0]) for h in hyps if h.fitness > pose.fitness]
-        apart = [(f, d) for f, d in better if d > c.global_distinct_distance]
+        apart = [(h.fitness, d) for h in hyps if h.fitness > pose.fitness
+                 and (d := pose_jump(h.pose, pose.pose)[0]) > c.global_distinct_distance]
         if not apart:
             return ""
         fit, dist = max(apart)
