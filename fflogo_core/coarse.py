@@ -9,6 +9,7 @@ import open3d as o3d
 
 from .features.base import Cloud
 from .geometry import kabsch, rotation_error_deg, to_o3d, transform_points
+from .refine import icp_point_to_plane
 from .verify import select_hypothesis
 
 log = logging.getLogger(__name__)
@@ -150,11 +151,29 @@ def coarse_candidates(src: np.ndarray, dst: np.ndarray, threshold: float, config
     return [refit(ranked[i], src, dst, threshold, config.lgr_refine_iterations) for i in keep]
 
 
+def polish_candidates(cands: list[np.ndarray], source: Cloud, target: Cloud,
+                      config: "RegistrationConfig") -> list[np.ndarray]:  # noqa: F821
+    """Each candidate after a short point-to-plane ICP of source (evenly thinned to coarse_polish_points) onto target,
+    within the scoring distance: a right pose a little off its basin then scores as it should."""
+    pts = source.points
+    if 0 < config.coarse_polish_points < len(pts):
+        pts = pts[np.linspace(0, len(pts) - 1, config.coarse_polish_points).astype(np.int64)]
+    if len(pts) < 6 or len(target.points) < 6:
+        return cands
+    tgt = to_o3d(target.points, target.normals)
+    distance = config.hypothesis_distance_factor * config.voxel_size
+    return [icp_point_to_plane(pts, tgt, T, distance, config.coarse_polish_iterations, kernel=config.icp_kernel,
+                               kernel_scale=config.coarse_inlier_factor * config.voxel_size).transformation
+            for T in cands]
+
+
 def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
                  score_source: Cloud, score_target: Cloud) -> tuple[list[np.ndarray], list[float]]:
     """Several coarse hypotheses (coarse_candidates), ranked by their score of score_source against score_target
     (verify.py); returns (hypotheses, scores), best first."""
     cands = coarse_candidates(src, dst, threshold, config)
+    if config.coarse_polish_iterations > 0:
+        cands = polish_candidates(cands, score_source, score_target, config)
     _, scores = select_hypothesis(score_source, score_target, cands, config.hypothesis_distance_factor * config.voxel_size)
     order = np.argsort(-np.asarray(scores), kind="stable")
     log.debug("coarse multi: %d hypotheses, best scores %s", len(cands), np.round(np.asarray(scores)[order[:5]], 3))

@@ -102,6 +102,9 @@ class RegistrationConfig:
     coarse_ransac_candidate: bool = True  # RANSAC's T_c is one of the candidates
     distinct_rotation_deg: float = 5.0  # candidates closer than this and distinct_translation_factor x voxel merge
     distinct_translation_factor: float = 3.0
+    # each candidate gets this many point-to-plane ICP iterations on the FF grid before it is scored (0 = off)
+    coarse_polish_iterations: int = 0
+    coarse_polish_points: int = 2000  # the polish's source: at most this many FF-grid points, evenly thinned
     coarse_score: ScoreKind = "fitness"  # coarse candidates scored on all of the FF-grid source, or its structure
     hypothesis_score: ScoreKind = "structure"  # refined candidates: the source off its dominant plane, or all of it
     hypothesis_distance_factor: float = 2.0  # a coarse candidate's score: source points within this x FF voxel

@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 
 from fflogo_core import RegistrationConfig, register
-from fflogo_core.coarse import distinct, estimate_coarse, inlier_mask, lgr_hypotheses, refit
+from fflogo_core.coarse import distinct, estimate_coarse, inlier_mask, lgr_hypotheses, polish_candidates, refit
 from fflogo_core.features import backend_kinds
 from fflogo_core.features.base import Cloud
 from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
+from fflogo_core.sampling import isopycnic_sample
 from fflogo_core.verify import off_plane_mask, scoring_source, select_hypothesis, structure_cloud
 from scipy.spatial.transform import Rotation
 from test_reg_helpers import scene_pair
@@ -147,3 +148,26 @@ def test_make_backend_resolves_auto_and_refuses_hybrid() -> None:
     assert isinstance(make_backend(RegistrationConfig.preset("outdoor")), FPFHBackend)
     with pytest.raises(ValueError, match="backend_kinds"):
         make_backend(RegistrationConfig(features="hybrid"))
+
+
+def test_coarse_polish_pulls_a_near_pose_into_its_basin() -> None:
+    """A candidate 3 deg / 0.25 m off the truth: the polish brings it within 0.3 deg / 3 cm and raises its score; a
+    far-off candidate is not pulled onto the truth."""
+    rng = np.random.default_rng(6)
+    world = _street(rng)
+    view = world[(world[:, 0] > -2) & (world[:, 0] < 12) & (np.abs(world[:, 1]) < 10)]
+    T = random_rigid(rng, 180.0, 2.0)
+    src = transform_points(np.linalg.inv(T), view)
+    K = isopycnic_sample(src, 0.25, 2.0, 30, 10, "source")
+    L = isopycnic_sample(world, 0.25, 2.0, 30, 10, "target")
+    near = make_transform(Rotation.from_euler("zyx", [3.0, 1.0, 0.5], degrees=True).as_matrix(), (0.2, -0.15, 0.05)) @ T
+    far = make_transform(Rotation.from_euler("z", 90.0, degrees=True).as_matrix(), (3.0, 0.0, 0.0)) @ T
+    cfg = RegistrationConfig(voxel_size=0.25, coarse_polish_iterations=15)
+    polished = polish_candidates([near, far], K, L, cfg)
+    re, te = registration_errors(polished[0], T)
+    assert re < 0.3 and te < 0.03, (re, te)
+    assert registration_errors(polished[1], T)[0] > 45.0
+    distance = cfg.hypothesis_distance_factor * cfg.voxel_size / 4
+    _, before = select_hypothesis(K, L, [near], distance)
+    _, after = select_hypothesis(K, L, polished[:1], distance)
+    assert after[0] > before[0] + 0.2, (before, after)
