@@ -160,6 +160,7 @@ fflogo_localizer:
       distinct_translation_factor: 3.0  # RegistrationConfig.distinct_translation_factor (see its comment in fflogo_core)
       coarse_polish_iterations: 0  # RegistrationConfig.coarse_polish_iterations (see its comment in fflogo_core)
       coarse_polish_points: 2000  # RegistrationConfig.coarse_polish_points (see its comment in fflogo_core)
+      coarse_polish_max_shift: 1.0  # RegistrationConfig.coarse_polish_max_shift (see its comment in fflogo_core)
       coarse_score: "fitness"  # RegistrationConfig.coarse_score (see its comment in fflogo_core)
       hypothesis_score: "structure"  # RegistrationConfig.hypothesis_score (see its comment in fflogo_core)
       hypothesis_distance_factor: 2.0  # RegistrationConfig.hypothesis_distance_factor (see its comment in fflogo_core)

@@ -154,7 +154,8 @@ def coarse_candidates(src: np.ndarray, dst: np.ndarray, threshold: float, config
 def polish_candidates(cands: list[np.ndarray], source: Cloud, target: Cloud,
                       config: "RegistrationConfig") -> list[np.ndarray]:  # noqa: F821
     """Each candidate after a short point-to-plane ICP of source (evenly thinned to coarse_polish_points) onto target,
-    within the scoring distance: a right pose a little off its basin then scores as it should."""
+    within the scoring distance, so a right pose a little off its basin scores as it should; a candidate whose source
+    centroid the ICP moves more than coarse_polish_max_shift x that distance keeps its unpolished pose."""
     pts = source.points
     if 0 < config.coarse_polish_points < len(pts):
         pts = pts[np.linspace(0, len(pts) - 1, config.coarse_polish_points).astype(np.int64)]
@@ -162,9 +163,14 @@ def polish_candidates(cands: list[np.ndarray], source: Cloud, target: Cloud,
         return cands
     tgt = to_o3d(target.points, target.normals)
     distance = config.hypothesis_distance_factor * config.voxel_size
-    return [icp_point_to_plane(pts, tgt, T, distance, config.coarse_polish_iterations, kernel=config.icp_kernel,
+    centroid = pts.mean(axis=0, keepdims=True)
+    out = []
+    for T in cands:
+        P = icp_point_to_plane(pts, tgt, T, distance, config.coarse_polish_iterations, kernel=config.icp_kernel,
                                kernel_scale=config.coarse_inlier_factor * config.voxel_size).transformation
-            for T in cands]
+        moved = float(np.linalg.norm(transform_points(P, centroid) - transform_points(T, centroid)))
+        out.append(P if moved <= config.coarse_polish_max_shift * distance else T)  # a long slide finds an alias
+    return out
 
 
 def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821

@@ -105,6 +105,7 @@ class RegistrationConfig:
     # each candidate gets this many point-to-plane ICP iterations on the FF grid before it is scored (0 = off)
     coarse_polish_iterations: int = 0
     coarse_polish_points: int = 2000  # the polish's source: at most this many FF-grid points, evenly thinned
+    coarse_polish_max_shift: float = 1.0  # x the scoring distance: a candidate the polish slides farther stays as it was
     coarse_score: ScoreKind = "fitness"  # coarse candidates scored on all of the FF-grid source, or its structure
     hypothesis_score: ScoreKind = "structure"  # refined candidates: the source off its dominant plane, or all of it
     hypothesis_distance_factor: float = 2.0  # a coarse candidate's score: source points within this x FF voxel

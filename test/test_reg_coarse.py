@@ -152,7 +152,7 @@ def test_make_backend_resolves_auto_and_refuses_hybrid() -> None:
 
 def test_coarse_polish_pulls_a_near_pose_into_its_basin() -> None:
     """A candidate 3 deg / 0.25 m off the truth: the polish brings it within 0.3 deg / 3 cm and raises its score; a
-    far-off candidate is not pulled onto the truth."""
+    far-off candidate is not pulled onto the truth; a slide beyond the shift limit is refused."""
     rng = np.random.default_rng(6)
     world = _street(rng)
     view = world[(world[:, 0] > -2) & (world[:, 0] < 12) & (np.abs(world[:, 1]) < 10)]
@@ -171,3 +171,7 @@ def test_coarse_polish_pulls_a_near_pose_into_its_basin() -> None:
     _, before = select_hypothesis(K, L, [near], distance)
     _, after = select_hypothesis(K, L, polished[:1], distance)
     assert after[0] > before[0] + 0.2, (before, after)
+    # a polish that would slide the source centroid beyond max_shift x the ICP distance (0.5 m) is not taken
+    capped = polish_candidates([near], K, L, RegistrationConfig(voxel_size=0.25, coarse_polish_iterations=15,
+                                                                coarse_polish_max_shift=0.1))
+    assert np.array_equal(capped[0], near)
