@@ -63,9 +63,10 @@ class RegistrationResult:
         }
 
 
-def prepare(cloud: ArrayLike | Cloud, config: RegistrationConfig | None = None, name: str = "cloud") -> Cloud:
-    """Isopycnic sampling + normals (K^ or L^); sample a static map once and pass the Cloud to later calls."""
-    return sample_for(cloud, config or RegistrationConfig(), name)
+def prepare(cloud: ArrayLike | Cloud, config: RegistrationConfig | None = None, name: str = "cloud",
+            viewpoint: np.ndarray | None = None) -> Cloud:
+    """Isopycnic sampling + normals towards viewpoint (K^ or L^); sample a static map once and pass the Cloud on."""
+    return sample_for(cloud, config or RegistrationConfig(), name, viewpoint)
 
 
 def feature_coupled_target(target: Cloud, inlier_points: np.ndarray, config: RegistrationConfig) -> Cloud:
@@ -80,7 +81,7 @@ def feature_coupled_target(target: Cloud, inlier_points: np.ndarray, config: Reg
     if keep.sum() < config.min_coupled_points:
         log.debug("L~ has %d points (< %d); using all of L^", int(keep.sum()), config.min_coupled_points)
         return target
-    return Cloud(points=target.points[keep], normals=target.normals[keep])
+    return target.subset(keep)
 
 
 def register(
@@ -88,12 +89,17 @@ def register(
     target: ArrayLike | Cloud,
     config: RegistrationConfig | None = None,
     backend: FeatureBackend | None = None,
+    source_viewpoint: np.ndarray | None = None,
+    target_viewpoint: np.ndarray | None = None,
 ) -> RegistrationResult:
-    """Register source onto target with FF-LOGO; returns T_f mapping source points onto the target."""
+    """Register source onto target with FF-LOGO; returns T_f mapping source points onto the target.
+
+    A viewpoint is the sensor's position in its cloud's frame (default the origin: a cloud in its sensor's frame).
+    Normals are oriented towards it and the source range cap is measured from it; pass it for a moved cloud."""
     cfg = config or RegistrationConfig()
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
-    K, L = _sample_pair(source, target, cfg, timings)
+    K, L = _sample_pair(source, target, cfg, timings, source_viewpoint, target_viewpoint)
     if cfg.source_max_range_m > 0.0 or cfg.source_outlier_filter:
         t = time.perf_counter()
         K = filter_source(K, cfg)
@@ -156,12 +162,13 @@ def _matches(feats_s: Features, feats_t: Features, cfg: RegistrationConfig, rng:
 
 
 def _sample_pair(
-    source: ArrayLike | Cloud, target: ArrayLike | Cloud, cfg: RegistrationConfig, timings: dict[str, float]
+    source: ArrayLike | Cloud, target: ArrayLike | Cloud, cfg: RegistrationConfig, timings: dict[str, float],
+    source_viewpoint: np.ndarray | None = None, target_viewpoint: ArrayLike | None = None,
 ) -> tuple[Cloud, Cloud]:
     """K^ and L^ (pass-through for prepared Clouds), timed as the sampling stage."""
     t = time.perf_counter()
-    K = sample_for(source, cfg, "source")
-    L = sample_for(target, cfg, "target")
+    K = sample_for(source, cfg, "source", source_viewpoint)
+    L = sample_for(target, cfg, "target", target_viewpoint)
     timings["sampling"] = time.perf_counter() - t
     return K, L
 
@@ -178,15 +185,18 @@ def refine_from(
     target: ArrayLike | Cloud,
     T_init: np.ndarray,
     config: RegistrationConfig | None = None,
+    source_viewpoint: np.ndarray | None = None,
+    target_viewpoint: np.ndarray | None = None,
 ) -> RegistrationResult:
-    """Refine a given pose (tracking) with config.refine against all of the target (L~ = L^), without FF."""
+    """Refine a given pose (tracking) with config.refine against all of the target (L~ = L^), without FF;
+    viewpoints as in register()."""
     cfg = config or RegistrationConfig()
     T_init = np.asarray(T_init, dtype=np.float64)
     if T_init.shape != (4, 4) or not np.isfinite(T_init).all():
         raise ValueError(f"T_init must be a finite 4x4 matrix, got shape {T_init.shape}")
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
-    K, L = _sample_pair(source, target, cfg, timings)
+    K, L = _sample_pair(source, target, cfg, timings, source_viewpoint, target_viewpoint)
     t = time.perf_counter()
     refined = refine(K, L, T_init, cfg, score_source=scoring_source(K, cfg) if _logo_selects(cfg) else None)
     timings["refine"] = time.perf_counter() - t

@@ -38,7 +38,7 @@ def structure_cloud(cloud: Cloud, distance: float, seed: int = 0) -> Cloud:
     """The cloud without its dominant plane (see off_plane_mask)."""
     keep = off_plane_mask(cloud.points, distance, seed=seed)
     log.debug("structure: %d of %d points off the dominant plane", int(keep.sum()), len(keep))
-    return Cloud(points=cloud.points[keep], normals=cloud.normals[keep])
+    return cloud.subset(keep)
 
 
 def scoring_source(cloud: Cloud, config: "RegistrationConfig", kind: str | None = None) -> Cloud:  # noqa: F821

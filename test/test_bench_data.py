@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fflogo_core.bench import cli
-from fflogo_core.bench.data import list_pairs, load_pair
+from fflogo_core.bench.data import list_pairs, load_pair, motion_key, motion_transform
 from fflogo_core.datasets import threedmatch
 from fflogo_core.geometry import random_rigid, transform_points
 from fflogo_core.io import write_cloud
@@ -91,6 +91,35 @@ def test_kitti_sl_sets_move_the_source_and_keep_the_ground_truth(tmp_path: Path)
         np.testing.assert_allclose(transform_points(p.T_source_to_target, p.source), p.target, atol=1e-3)
     assert not np.allclose(pairs[0].source, pairs[1].source)
     np.testing.assert_allclose(load_pair(refs[1]).source, pairs[1].source)  # fixed seed per pair and motion
+    for r, p in zip(refs, pairs):  # the stereo camera, at the origin as stored, moved with the source
+        M = motion_transform(motion_key(r), r.motion)
+        np.testing.assert_allclose(p.source_viewpoint, M[:3, 3])
+
+
+def test_the_runner_passes_the_viewpoint_to_ours_only() -> None:
+    """run_method hands a moved source's viewpoint to our register() (its normals face the camera again), and a
+    peer keeps its plain (source, target, seed, voxel) call."""
+    from fflogo_core.bench.methods import Method, MethodOutput, OursRunner
+    from fflogo_core.bench.runner import RunConfig, run_method
+
+    seen = {}
+
+    class Spy(OursRunner):
+        def __call__(self, source, target, seed, voxel, source_viewpoint=None):  # noqa: ANN001, ANN204
+            seen["ours"] = source_viewpoint
+            return MethodOutput(np.eye(4))
+
+    def peer(source, target, seed, voxel):  # noqa: ANN001, ANN202
+        seen["peer"] = True
+        return MethodOutput(np.eye(4))
+
+    pts = _cloud(9, 50)
+    for name, fn in (("ours", Spy("fpfh", "none")), ("peer", peer)):
+        ok = run_method(Method(name, name, False, fn), pts, pts, np.eye(4), 0, RunConfig(), 0.3,
+                        np.array([1.0, 2.0, 3.0]))[0]
+        assert ok
+    np.testing.assert_allclose(seen["ours"], [1.0, 2.0, 3.0])
+    assert seen["peer"]
 
 
 def test_ours_rows_with_one_effective_config_run_once(tmp_path: Path) -> None:

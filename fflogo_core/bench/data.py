@@ -33,6 +33,8 @@ class BenchPair:
     target: np.ndarray
     T_source_to_target: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    # the source sensor's position in the source frame: the origin as stored, moved with the source by a motion
+    source_viewpoint: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(frozen=True)
@@ -148,7 +150,7 @@ def load_pair(ref: PairRef) -> BenchPair:
     M = motion_transform(motion_key(ref), ref.motion)
     pair.meta["motion"] = ref.motion
     return BenchPair(pair.name, transform_points(M, pair.source), pair.target, pair.T_source_to_target @ invert(M),
-                     pair.meta)
+                     pair.meta, transform_points(M, pair.source_viewpoint[None])[0])
 
 
 def _load(ref: PairRef) -> BenchPair:

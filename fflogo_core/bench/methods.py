@@ -7,7 +7,7 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 
@@ -60,8 +60,10 @@ class OursRunner:
     features: str
     refine: str
     overrides: tuple[tuple[str, Any], ...] = ()
+    takes_viewpoint: ClassVar[bool] = True  # the runner passes the source's sensor position (register's viewpoint)
 
-    def __call__(self, source: np.ndarray, target: np.ndarray, seed: int, voxel: float) -> MethodOutput:
+    def __call__(self, source: np.ndarray, target: np.ndarray, seed: int, voxel: float,
+                 source_viewpoint: np.ndarray | None = None) -> MethodOutput:
         """Register with RegistrationConfig(voxel_size=voxel, features, refine, seed) and the overrides.
 
         Rows whose effective config is the same (e.g. the default 'auto' and the backend it picks) run once per
@@ -73,14 +75,15 @@ class OursRunner:
                                  **dict(self.overrides))
         kinds = backend_kinds(cfg)
         effective = replace(cfg, features=kinds[0]) if len(kinds) == 1 else cfg
-        key = (repr(effective), peers.fingerprint(source), peers.fingerprint(target))
+        view = None if source_viewpoint is None else tuple(np.asarray(source_viewpoint, dtype=np.float64).ravel())
+        key = (repr(effective), peers.fingerprint(source), peers.fingerprint(target), view)
         hit = _OURS_MEMO.get(key)
         if hit is not None:
             out, seconds = hit
             return MethodOutput(out.transformation.copy(), {**out.timings, "base_s": seconds},
                                 {**out.extra, "base_cached": True})
         t0 = time.perf_counter()
-        res = register(source, target, cfg)
+        res = register(source, target, cfg, source_viewpoint=source_viewpoint)
         keys = ("fitness", "inlier_rmse", "num_correspondences", "num_inliers", "num_coupled_target", "refine_method",
                 "hypothesis")
         extra = {k: getattr(res, k) for k in keys if hasattr(res, k)}

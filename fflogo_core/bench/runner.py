@@ -107,13 +107,15 @@ def _json(d: dict) -> str:
 
 
 def run_method(method: Method, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray, seed: int,
-               cfg: RunConfig, voxel: float = 0.0) -> tuple[bool, float, float, float, str, dict, dict, np.ndarray | None,
-                                                            float]:
-    """Run one method once at voxel (0: the run's); never raises: a failure comes back as ok=False with the error."""
+               cfg: RunConfig, voxel: float = 0.0, source_viewpoint: np.ndarray | None = None
+               ) -> tuple[bool, float, float, float, str, dict, dict, np.ndarray | None, float]:
+    """Run one method once at voxel (0: the run's); never raises: a failure comes back as ok=False with the error.
+    A method that takes the source's viewpoint (the sensor position, where a motion moved it) gets it."""
     t0, c0 = time.perf_counter(), time.process_time()
+    kwargs = {"source_viewpoint": source_viewpoint} if getattr(method.run, "takes_viewpoint", False) else {}
     try:
         with _time_limit(cfg.method_timeouts.get(method.name, cfg.timeout_s)):
-            out = method.run(source, target, seed, voxel or cfg.voxel)
+            out = method.run(source, target, seed, voxel or cfg.voxel, **kwargs)
         dt = time.perf_counter() - t0
         if out.extra.get("base_cached"):  # a "+ICP" row reused its peer's run: charge the peer's seconds too
             dt += float(out.timings.get("base_s", 0.0))
@@ -154,7 +156,8 @@ def run_pair(ref: PairRef, index: int, method_names: list[str], cfg: RunConfig,
                                 load_s, 0, 0, load_err, meta=meta, set=ref.set))
                 continue
             ok, dt, re, te, err, timings, extra, T, cpu = run_method(method, pair.source, pair.target,
-                                                                pair.T_source_to_target, seed, cfg, ref.voxel)
+                                                                pair.T_source_to_target, seed, cfg, ref.voxel,
+                                                                pair.source_viewpoint)
             rows.append(Row(ref.name, name, run, seed, ok, ok and is_recalled(re, te, thresholds), re, te, dt,
                             load_s, len(pair.source), len(pair.target), err, _json(timings), _json(extra), meta,
                             " ".join(f"{v:.9g}" for v in T.ravel()) if T is not None else "", cpu, ref.set))

@@ -12,7 +12,16 @@ class Cloud:
     """A voxelised cloud with normals (output of isopycnic sampling)."""
 
     points: np.ndarray  # (N,3) float64
-    normals: np.ndarray  # (N,3) float64, unit length
+    normals: np.ndarray  # (N,3) float64, unit length, oriented towards viewpoint
+    viewpoint: np.ndarray | None = None  # (3,) the sensor's position in the cloud's frame; None = the frame's origin
+
+    def sensor(self) -> np.ndarray:
+        """The viewpoint as a (3,) float64 array (the frame's origin when unset)."""
+        return np.zeros(3) if self.viewpoint is None else np.asarray(self.viewpoint, dtype=np.float64).reshape(3)
+
+    def subset(self, keep: np.ndarray) -> "Cloud":
+        """The points (and normals) selected by keep, with the same viewpoint."""
+        return Cloud(points=self.points[keep], normals=self.normals[keep], viewpoint=self.viewpoint)
 
 
 @dataclass

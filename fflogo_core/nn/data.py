@@ -64,7 +64,7 @@ def limit_points(cloud: Cloud, max_points: int, centre: np.ndarray) -> Cloud:
     if len(cloud.points) <= max_points:
         return cloud
     keep = np.sort(knn_search(cloud.points, centre[None], max_points)[0][0])
-    return Cloud(cloud.points[keep], cloud.normals[keep])
+    return cloud.subset(keep)
 
 
 def threedmatch_factory(root: str | Path) -> PairFactory:
