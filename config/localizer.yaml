@@ -158,7 +158,7 @@ fflogo_localizer:
       coarse_ransac_candidate: true  # RegistrationConfig.coarse_ransac_candidate (see its comment in fflogo_core)
       distinct_rotation_deg: 5.0  # RegistrationConfig.distinct_rotation_deg (see its comment in fflogo_core)
       distinct_translation_factor: 3.0  # RegistrationConfig.distinct_translation_factor (see its comment in fflogo_core)
-      coarse_polish_iterations: 0  # RegistrationConfig.coarse_polish_iterations (see its comment in fflogo_core)
+      coarse_polish_iterations: 10  # RegistrationConfig.coarse_polish_iterations (see its comment in fflogo_core)
       coarse_polish_points: 2000  # RegistrationConfig.coarse_polish_points (see its comment in fflogo_core)
       coarse_polish_max_shift: 1.0  # RegistrationConfig.coarse_polish_max_shift (see its comment in fflogo_core)
       coarse_score: "fitness"  # RegistrationConfig.coarse_score (see its comment in fflogo_core)

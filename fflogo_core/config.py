@@ -102,8 +102,9 @@ class RegistrationConfig:
     coarse_ransac_candidate: bool = True  # RANSAC's T_c is one of the candidates
     distinct_rotation_deg: float = 5.0  # candidates closer than this and distinct_translation_factor x voxel merge
     distinct_translation_factor: float = 3.0
-    # each candidate gets this many point-to-plane ICP iterations on the FF grid before it is scored (0 = off)
-    coarse_polish_iterations: int = 0
+    # each candidate gets this many point-to-plane ICP iterations on the FF grid before it is scored (0 = off); 10
+    # chosen on KITTI-SL once sources had their viewpoint: 76.5 -> 83.8 %, simulated pairs -1 / +0.5 points (BENCHMARKS)
+    coarse_polish_iterations: int = 10
     coarse_polish_points: int = 2000  # the polish's source: at most this many FF-grid points, evenly thinned
     coarse_polish_max_shift: float = 1.0  # x the scoring distance: a candidate the polish slides farther stays as it was
     coarse_score: ScoreKind = "fitness"  # coarse candidates scored on all of the FF-grid source, or its structure

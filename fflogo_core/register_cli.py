@@ -26,6 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--correspondences", type=int, default=RegistrationConfig.num_correspondences)
     parser.add_argument("--keypoints", type=int, default=RegistrationConfig.num_keypoints)
     parser.add_argument("--weights", default=None, help="weights of the learned backend")
+    for side in ("source", "target"):
+        parser.add_argument(f"--{side}-viewpoint", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                            help=f"the {side} sensor's position in the {side} cloud's frame (default its origin); "
+                                 "normals are oriented towards it")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--config", default=None, help="JSON file of RegistrationConfig fields (flags override)")
     parser.add_argument("--out", default=None, help="also write the JSON result to this file")
@@ -52,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
     """Read both clouds, register, print the transform and the JSON result."""
     cfg = config_from_args(args)
     source, target = read_cloud(args.source), read_cloud(args.target)
-    result = register(source, target, cfg)
+    result = register(source, target, cfg, source_viewpoint=args.source_viewpoint,
+                      target_viewpoint=args.target_viewpoint)
     with np.printoptions(precision=6, suppress=True):
         print(np.asarray(result.transformation))
     text = json.dumps(result.to_dict(), indent=2)

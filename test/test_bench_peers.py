@@ -164,3 +164,17 @@ def test_memo_is_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
         peers.run_base("id", lambda s, t, seed, voxel: np.eye(4), pts, pts, seed, VOXEL)
     assert len(peers._MEMO) == 3 and min(key[1] for key in peers._MEMO) == 2
     peers.clear_memo()
+
+
+def test_oriented_ransac_peer_faces_its_normals_to_the_sensors(pair: tuple) -> None:
+    """`_down` with a viewpoint orients every normal towards it (the tutorial's own leaves the sign to the eigen
+    solver); the 'ransac-view-icp' row takes the source's viewpoint from the runner and still recovers the pair."""
+    src, tgt, T_gt = pair
+    view = np.array([1.0, 1.0, 3.0])
+    pcd = peers._down(src, VOXEL, peers.DEFAULT, view)
+    facing = np.einsum("ij,ij->i", np.asarray(pcd.normals), view - np.asarray(pcd.points))
+    assert (facing >= 0).all()
+    method = all_methods()["ransac-view-icp"]
+    assert method.optional and method.run.takes_viewpoint
+    re, te = registration_errors(method.run(src, tgt, 0, VOXEL, source_viewpoint=np.zeros(3)).transformation, T_gt)
+    assert re < 5.0 and te < 0.1, (re, te)

@@ -63,6 +63,14 @@ def test_register_cli_prints_matrix_and_json(tmp_path: Path, capsys: pytest.Capt
     data = json.loads(out[out.index("{") :])
     assert np.asarray(data["transformation"]).shape == (4, 4) and data["refine_method"] == "go"
     assert main(["register", str(tmp_path / "missing.npy"), str(tmp_path / "b.ply")]) == 1
+    args = ["register", str(tmp_path / "a.npy"), str(tmp_path / "b.ply"), "--refine", "none", "--voxel", "0.1"]
+    poses = []
+    for extra in (["--source-viewpoint", "0", "0", "0"], [], ["--source-viewpoint", "0", "0", "50"]):
+        assert main(args + extra) == 0
+        out = capsys.readouterr().out
+        poses.append(np.asarray(json.loads(out[out.index("{") :])["transformation"]))
+    np.testing.assert_allclose(poses[0], poses[1], atol=1e-9)  # the default viewpoint, spelled out
+    assert not np.allclose(poses[0], poses[2], atol=1e-6)  # a viewpoint 50 m away flips the normals FPFH sees
 
 
 KITTI = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "kitti_sl_dev"
@@ -78,5 +86,22 @@ def test_real_kitti_stereo_to_lidar_with_the_outdoor_preset() -> None:
     ref = next(r for r in set_refs(detect(KITTI, motions=1)) if "000095" in r.name)
     pair = load_pair(ref)
     res = register(pair.source, pair.target, RegistrationConfig.preset("outdoor"))
+    re, te = registration_errors(res.transformation, pair.T_source_to_target)
+    assert re < 5.0 and te < 2.0, (re, te, res.refine_method)
+
+
+@pytest.mark.skipif(not KITTI.is_dir(), reason="../shared/data/real/kitti_sl_dev absent")
+def test_real_kitti_moved_source_registers_with_its_viewpoint() -> None:
+    """Scene 000013 under its second motion: the moved stereo camera lies 4 m from the source frame's origin, so
+    normals oriented towards the origin disagree with the LiDAR's and FF finds no right hypothesis (BENCHMARKS.md);
+    with the camera's position passed as source_viewpoint it registers within KITTI's thresholds."""
+    from fflogo_core.bench.sets import detect, set_refs
+    from fflogo_core.bench.data import load_pair
+
+    ref = next(r for r in set_refs(detect(KITTI, motions=2)) if r.name.endswith("000013/m1"))
+    pair = load_pair(ref)
+    assert np.linalg.norm(pair.source_viewpoint) > 1.0
+    res = register(pair.source, pair.target, RegistrationConfig.preset("outdoor"),
+                   source_viewpoint=pair.source_viewpoint)
     re, te = registration_errors(res.transformation, pair.T_source_to_target)
     assert re < 5.0 and te < 2.0, (re, te, res.refine_method)

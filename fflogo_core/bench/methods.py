@@ -139,11 +139,27 @@ def _global_peer(name: str, label: str, randomised: bool, fn: PeerFn, icp_option
             Method(f"{name}-icp", icp_label, randomised, polished, optional=icp_optional)]
 
 
+def _oriented_ransac() -> Method:
+    """FPFH + RANSAC + ICP with every normal oriented towards its cloud's sensor, as register() orients ours: the
+    tutorial leaves the sign to the eigen solver, so under the bench's rotations its FPFH disagrees between clouds."""
+
+    def run(source: np.ndarray, target: np.ndarray, seed: int, voxel: float,
+            source_viewpoint: np.ndarray | None = None) -> MethodOutput:
+        view = np.zeros(3) if source_viewpoint is None else np.asarray(source_viewpoint, dtype=np.float64)
+        T0 = peers.fpfh_ransac(source, target, seed, voxel, viewpoints=(view, np.zeros(3)))
+        return MethodOutput(peers.icp_polish(source, target, T0, voxel))
+
+    run.takes_viewpoint = True  # type: ignore[attr-defined]
+    return Method("ransac-view-icp", "FPFH + RANSAC + ICP (Open3D), normals towards the sensors", True, run,
+                  optional=True)
+
+
 def _peer_methods() -> list[Method]:
     """The peers, in the table's order; each global peer is followed by its '+ICP' row."""
     return [
         Method("icp", "ICP (Open3D, point-to-point)", False, _wrap(peers.icp)),
         *_global_peer("ransac", "FPFH + RANSAC (Open3D)", True, peers.fpfh_ransac),
+        _oriented_ransac(),
         *_global_peer("fgr", "FGR (Open3D)", True, peers.fgr),
         *_global_peer("kiss-matcher", "KISS-Matcher", True, peers.kiss_matcher),
         *_global_peer("filterreg", "FilterReg (probreg)", False, peers.filterreg, icp_optional=True),

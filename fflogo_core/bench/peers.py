@@ -79,11 +79,15 @@ def _clean(points: np.ndarray) -> np.ndarray:
     return finite_points(as_points(points))
 
 
-def _down(points: np.ndarray, voxel: float, cfg: PeerConfig) -> o3d.geometry.PointCloud:
-    """Voxel down-sample and estimate normals as in the Open3D tutorial's `preprocess_point_cloud`."""
+def _down(points: np.ndarray, voxel: float, cfg: PeerConfig,
+          viewpoint: np.ndarray | None = None) -> o3d.geometry.PointCloud:
+    """Voxel down-sample and estimate normals as in the Open3D tutorial's `preprocess_point_cloud` (which leaves
+    their sign to the eigen solver); with a viewpoint, normals are then oriented towards it."""
     pcd = to_o3d(_clean(points)).voxel_down_sample(voxel)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel * cfg.normal_radius_factor,
                                                               max_nn=cfg.normal_max_nn))
+    if viewpoint is not None:
+        pcd.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=np.float64).reshape(3, 1))
     return pcd
 
 
@@ -93,9 +97,11 @@ def _fpfh(pcd: o3d.geometry.PointCloud, voxel: float, cfg: PeerConfig) -> reg.Fe
                                                                               max_nn=cfg.fpfh_max_nn))
 
 
-def _prepare(source: np.ndarray, target: np.ndarray, voxel: float, cfg: PeerConfig) -> tuple[Any, Any, Any, Any]:
-    """Voxelised clouds with normals and their FPFH features."""
-    src, tgt = _down(source, voxel, cfg), _down(target, voxel, cfg)
+def _prepare(source: np.ndarray, target: np.ndarray, voxel: float, cfg: PeerConfig,
+             viewpoints: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Any, Any, Any, Any]:
+    """Voxelised clouds with normals (towards the (source, target) viewpoints when given) and their FPFH."""
+    vs, vt = viewpoints if viewpoints is not None else (None, None)
+    src, tgt = _down(source, voxel, cfg, vs), _down(target, voxel, cfg, vt)
     return src, tgt, _fpfh(src, voxel, cfg), _fpfh(tgt, voxel, cfg)
 
 
@@ -121,9 +127,10 @@ def _ransac(src: Any, tgt: Any, f_src: Any, f_tgt: Any, seed: int, voxel: float,
     return np.asarray(res.transformation, dtype=np.float64)
 
 
-def fpfh_ransac(source: np.ndarray, target: np.ndarray, seed: int, voxel: float, cfg: PeerConfig = DEFAULT) -> np.ndarray:
-    """FPFH + RANSAC (Open3D global-registration tutorial)."""
-    return _ransac(*_prepare(source, target, voxel, cfg), seed, voxel, cfg)
+def fpfh_ransac(source: np.ndarray, target: np.ndarray, seed: int, voxel: float, cfg: PeerConfig = DEFAULT,
+                viewpoints: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """FPFH + RANSAC (Open3D global-registration tutorial); viewpoints orient the normals, as ours are."""
+    return _ransac(*_prepare(source, target, voxel, cfg, viewpoints), seed, voxel, cfg)
 
 
 def icp_polish(source: np.ndarray, target: np.ndarray, T0: np.ndarray, voxel: float,
