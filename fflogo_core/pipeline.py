@@ -95,7 +95,8 @@ def register(
     """Register source onto target with FF-LOGO; returns T_f mapping source points onto the target.
 
     A viewpoint is the sensor's position in its cloud's frame (default the origin: a cloud in its sensor's frame).
-    Normals are oriented towards it and the source range cap is measured from it; pass it for a moved cloud."""
+    Normals are oriented towards it and the source range cap is measured from it; pass it for a moved cloud. A
+    prepared Cloud (prepare()) keeps the viewpoint it was sampled with."""
     cfg = config or RegistrationConfig()
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
@@ -163,7 +164,7 @@ def _matches(feats_s: Features, feats_t: Features, cfg: RegistrationConfig, rng:
 
 def _sample_pair(
     source: ArrayLike | Cloud, target: ArrayLike | Cloud, cfg: RegistrationConfig, timings: dict[str, float],
-    source_viewpoint: np.ndarray | None = None, target_viewpoint: ArrayLike | None = None,
+    source_viewpoint: np.ndarray | None = None, target_viewpoint: np.ndarray | None = None,
 ) -> tuple[Cloud, Cloud]:
     """K^ and L^ (pass-through for prepared Clouds), timed as the sampling stage."""
     t = time.perf_counter()
