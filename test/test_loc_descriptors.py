@@ -59,3 +59,27 @@ def test_unwritable_cache_keeps_descriptors_in_memory(map_points: np.ndarray, tm
     cache = tmp_path / "missing-dir" / "site.pcd.ffdesc.npz"
     desc, status, _ = load_or_build(map_points, RegistrationConfig(), cache)
     assert status == "built" and len(desc) > 1000 and not cache.exists()
+
+
+def test_map_normals_face_a_camera_above_the_floor(map_points: np.ndarray, tmp_path: Path) -> None:
+    """Towards the map frame's origin (on the floor) the floor's normals get a random sign; towards map_viewpoint
+    (the map's centre at camera height) they all face up, as a robot's camera sees the floor, and the viewpoint is
+    part of the cache key."""
+    from fflogo_core.localization.descriptors import map_viewpoint
+
+    reg = RegistrationConfig()
+    view = map_viewpoint(map_points, 0.55)
+    assert view[2] == pytest.approx(np.percentile(map_points[:, 2], 1.0) + 0.55)
+    floor_z = np.percentile(map_points[:, 2], 1.0)
+
+    def floor_up(d) -> float:  # noqa: ANN001
+        floor = (np.abs(d.normals[:, 2]) > 0.9) & (d.points[:, 2] < floor_z + 0.1)
+        assert floor.sum() > 100
+        return float((d.normals[floor, 2] > 0).mean())
+
+    assert floor_up(describe_points(map_points, reg, "map", view)) > 0.95
+    assert floor_up(describe_points(map_points - [0.0, 0.0, floor_z], reg, "map")) < 0.9  # origin on the floor
+    cache = tmp_path / "site.pcd.ffdesc.npz"
+    load_or_build(map_points, reg, cache, viewpoint=view)
+    assert load_or_build(map_points, reg, cache, viewpoint=view)[1] == "hit"
+    assert load_or_build(map_points, reg, cache)[1] == "rebuilt"

@@ -47,10 +47,13 @@ class Described:
         return Described(self.points[idx], self.normals[idx], self.descriptors[idx])
 
 
-def describe_points(points: np.ndarray, reg: RegistrationConfig, name: str = "cloud") -> Described:
-    """Sample points on the FF grid of reg, with normals and FPFH at that grid (same for map and frame)."""
+def describe_points(points: np.ndarray, reg: RegistrationConfig, name: str = "cloud",
+                    viewpoint: np.ndarray | None = None) -> Described:
+    """Sample points on the FF grid of reg, with normals towards viewpoint and FPFH at that grid (same for map and
+    frame)."""
     ff = reg.at_feature_grid()
-    cloud = isopycnic_sample(points, ff.voxel_size, ff.normal_radius_factor, ff.normal_max_nn, ff.min_points, name)
+    cloud = isopycnic_sample(points, ff.voxel_size, ff.normal_radius_factor, ff.normal_max_nn, ff.min_points, name,
+                             viewpoint)
     return describe_cloud(cloud, reg)
 
 
@@ -60,22 +63,33 @@ def describe_cloud(cloud: Cloud, reg: RegistrationConfig) -> Described:
     return Described(cloud.points, cloud.normals, feats.descriptors.astype(np.float32))
 
 
-def descriptor_settings(reg: RegistrationConfig) -> dict:
+def map_viewpoint(map_points: np.ndarray, sensor_height: float) -> np.ndarray:
+    """Where the map's normals face: its XY centre, sensor_height above its floor (the 1st percentile of z).
+
+    A map has no single sensor, and its frame's origin usually lies on the floor, where the floor's normals would
+    get a random sign. From here floors face up and ceilings down, as a robot's camera sees them."""
+    pts = np.asarray(map_points, dtype=np.float64)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, float(np.percentile(pts[:, 2], 1.0)) + sensor_height])
+
+
+def descriptor_settings(reg: RegistrationConfig, viewpoint: np.ndarray | None = None) -> dict:
     """Every setting the map descriptors depend on (part of the cache key)."""
     ff = reg.at_feature_grid()
-    return {"format": FORMAT_VERSION, "features": "fpfh", "voxel": ff.voxel_size,
+    view = None if viewpoint is None else [round(float(v), 6) for v in np.asarray(viewpoint).ravel()]
+    return {"format": FORMAT_VERSION, "features": "fpfh", "voxel": ff.voxel_size, "viewpoint": view,
             "normal_radius_factor": ff.normal_radius_factor, "normal_max_nn": ff.normal_max_nn,
             "fpfh_radius_factor": ff.fpfh_radius_factor, "fpfh_max_nn": ff.fpfh_max_nn,
             "fpfh_extra_radius_factors": list(ff.fpfh_extra_radius_factors), "min_points": ff.min_points}
 
 
-def descriptor_key(map_points: np.ndarray, reg: RegistrationConfig) -> str:
+def descriptor_key(map_points: np.ndarray, reg: RegistrationConfig, viewpoint: np.ndarray | None = None) -> str:
     """Hex key of (map points, descriptor settings)."""
     h = hashlib.blake2b(digest_size=16)
     pts = np.ascontiguousarray(map_points, dtype=np.float64)
     h.update(str(pts.shape).encode())
     h.update(memoryview(pts).cast("B"))
-    h.update(json.dumps(descriptor_settings(reg), sort_keys=True).encode())
+    h.update(json.dumps(descriptor_settings(reg, viewpoint), sort_keys=True).encode())
     return h.hexdigest()
 
 
@@ -121,11 +135,11 @@ def _read_cache(path: Path, key: str) -> Described | None:
 
 
 def load_or_build(map_points: np.ndarray, reg: RegistrationConfig, cache: Path | None = None,
-                  tile: float = 2.0) -> tuple[MapDescriptors, CacheStatus, float]:
-    """Map descriptors from the cache file when its key matches, else computed (and written when cache is set);
-    returns (descriptors, cache status, seconds)."""
+                  tile: float = 2.0, viewpoint: np.ndarray | None = None) -> tuple[MapDescriptors, CacheStatus, float]:
+    """Map descriptors (normals towards viewpoint) from the cache file when its key matches, else computed (and
+    written when cache is set); returns (descriptors, cache status, seconds)."""
     t = time.perf_counter()
-    key = descriptor_key(map_points, reg)
+    key = descriptor_key(map_points, reg, viewpoint)
     status: CacheStatus = "off"
     described = None
     if cache is not None:
@@ -133,7 +147,7 @@ def load_or_build(map_points: np.ndarray, reg: RegistrationConfig, cache: Path |
         described = _read_cache(cache, key)
         status = "hit" if described is not None else ("rebuilt" if existed else "built")
     if described is None:
-        described = describe_points(map_points, reg, "map")
+        described = describe_points(map_points, reg, "map", viewpoint)
         if cache is not None:
             try:
                 tmp = cache.with_name(cache.name + ".tmp.npz")

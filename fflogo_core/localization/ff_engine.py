@@ -51,12 +51,13 @@ class FFEngine:
         self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(pts[self._search])))
         self._nns.hybrid_index(search_radius)
 
-    def describe_frame(self, points_base: np.ndarray) -> Described | None:
-        """The frame on the FF grid with FPFH, at most max_points (fixed seed); None when too few points."""
+    def describe_frame(self, points_base: np.ndarray, viewpoint: np.ndarray | None = None) -> Described | None:
+        """The frame on the FF grid with FPFH (normals towards viewpoint: the camera in base_link), at most
+        max_points (fixed seed); None when too few points."""
         if len(points_base) < self.ff.min_points:
             return None
         try:
-            described = describe_points(points_base, self.reg, "frame")
+            described = describe_points(points_base, self.reg, "frame", viewpoint)
         except ValueError as exc:  # too few points on the FF grid
             log.debug("FF: frame not described: %s", exc)
             return None

@@ -27,7 +27,7 @@ from ..geometry import to_o3d, transform_points
 from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
 from .backend import RegisterFn, default_register_fn
 from .config import LocalizerConfig
-from .descriptors import Described, load_or_build
+from .descriptors import Described, load_or_build, map_viewpoint
 from .ff_engine import FFEngine
 from .gating import GateThresholds, gate, pose_jump
 from .logo_tracking import logo_track
@@ -100,7 +100,7 @@ class Localizer:
         if "ff_logo" in (c.tracking_refiner, c.global_method) or c.fallback == "ff":
             ff_reg = c.registration if c.ff_voxel is None else replace(c.registration, feature_voxel_size=c.ff_voxel)
             descriptors, self.descriptor_cache_status, self.descriptor_seconds = load_or_build(
-                map_points, ff_reg, descriptor_cache, c.map_tile)
+                map_points, ff_reg, descriptor_cache, c.map_tile, map_viewpoint(map_points, c.T_base_sensor[2, 3]))
             self.engine = FFEngine(descriptors, ff_reg, c.ff_max_points, c.ff_search_radius, c.ff_search_max_nn,
                                    c.ff_correspondences, c.ff_tracking_seeds, c.registration.seed)
         self.global_localizer = GlobalLocalizer(self.map, c, self.register_fn, self.engine)
@@ -246,7 +246,7 @@ class Localizer:
         if self.engine is None:
             return None
         if self._ff_memo[0] is not frame:
-            self._ff_memo = (frame, self.engine.describe_frame(frame.points))
+            self._ff_memo = (frame, self.engine.describe_frame(frame.points, self.cfg.T_base_sensor[:3, 3]))
         return self._ff_memo[1]
 
     def _search_ff(self, frame: FramePoints) -> Described | None:
