@@ -70,6 +70,8 @@ def test_map_normals_face_a_camera_above_the_floor(map_points: np.ndarray, tmp_p
     reg = RegistrationConfig()
     view = map_viewpoint(map_points, 0.55)
     assert view[2] == pytest.approx(np.percentile(map_points[:, 2], 1.0) + 0.55)
+    with_nan = np.vstack([map_points, [[np.nan, 0.0, 0.0], [np.inf, 1.0, 1.0]]])  # invalid rows are ignored
+    np.testing.assert_allclose(map_viewpoint(with_nan, 0.55), view)
     floor_z = np.percentile(map_points[:, 2], 1.0)
 
     def floor_up(d) -> float:  # noqa: ANN001
@@ -83,3 +85,26 @@ def test_map_normals_face_a_camera_above_the_floor(map_points: np.ndarray, tmp_p
     load_or_build(map_points, reg, cache, viewpoint=view)
     assert load_or_build(map_points, reg, cache, viewpoint=view)[1] == "hit"
     assert load_or_build(map_points, reg, cache)[1] == "rebuilt"
+
+
+def test_the_localizers_ff_logo_passes_the_camera_and_map_viewpoints(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The full pipeline the localizer runs on map crops (global ff_logo, fallback fflogo) orients the frame's normals
+    towards the camera in base_link and the crop's towards the map viewpoint, like the FF engine."""
+    import fflogo_core.pipeline as pipeline
+    from fflogo_core.localization.backend import default_register_fn
+
+    seen = {}
+
+    class _Result:
+        transformation = np.eye(4)
+
+    def spy(source, target, config, source_viewpoint=None, target_viewpoint=None):  # noqa: ANN001, ANN202
+        seen.update(source=source_viewpoint, target=target_viewpoint)
+        return _Result()
+
+    monkeypatch.setattr(pipeline, "register", spy)
+    camera, view = np.array([0.25, 0.0, 0.55]), np.array([7.0, 5.0, 0.55])
+    T = default_register_fn(RegistrationConfig(), (camera, view))(np.zeros((5, 3)), np.zeros((5, 3)))
+    assert np.array_equal(T, np.eye(4))
+    np.testing.assert_array_equal(seen["source"], camera)
+    np.testing.assert_array_equal(seen["target"], view)

@@ -19,13 +19,18 @@ _reg = o3d.pipelines.registration
 RegisterFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def ff_logo_register_fn(config: RegistrationConfig) -> RegisterFn:
-    """FF-LOGO from fflogo_core.pipeline with config; ImportError when the pipeline is not available."""
+def ff_logo_register_fn(config: RegistrationConfig,
+                        viewpoints: tuple[np.ndarray, np.ndarray] | None = None) -> RegisterFn:
+    """FF-LOGO from fflogo_core.pipeline with config, normals towards the (source, target) viewpoints when given;
+    ImportError when the pipeline is not available."""
     from ..pipeline import register  # noqa: PLC0415 - optional until the pipeline lands
+
+    vs, vt = viewpoints if viewpoints is not None else (None, None)
 
     def run(source: np.ndarray, target: np.ndarray) -> np.ndarray:
         """T source -> target by FF-LOGO."""
-        return np.asarray(register(source, target, config).transformation, dtype=np.float64)
+        res = register(source, target, config, source_viewpoint=vs, target_viewpoint=vt)
+        return np.asarray(res.transformation, dtype=np.float64)
 
     return run
 
@@ -42,10 +47,11 @@ def fpfh_ransac_register_fn(config: RegistrationConfig) -> RegisterFn:
     return run
 
 
-def default_register_fn(config: RegistrationConfig) -> RegisterFn:
-    """FF-LOGO when importable, else FPFH + RANSAC (logged once)."""
+def default_register_fn(config: RegistrationConfig,
+                        viewpoints: tuple[np.ndarray, np.ndarray] | None = None) -> RegisterFn:
+    """FF-LOGO (normals towards viewpoints) when importable, else FPFH + RANSAC (logged once)."""
     try:
-        return ff_logo_register_fn(config)
+        return ff_logo_register_fn(config, viewpoints)
     except ImportError as exc:
         log.warning("fflogo_core.pipeline unavailable (%s); global localization uses FPFH+RANSAC", exc)
         return fpfh_ransac_register_fn(config)

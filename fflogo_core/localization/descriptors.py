@@ -21,6 +21,7 @@ import numpy as np
 from ..config import RegistrationConfig
 from ..features.base import Cloud
 from ..features.fpfh import FPFHBackend
+from ..geometry import finite_points
 from ..sampling import isopycnic_sample
 from .map import TileIndex
 
@@ -68,7 +69,9 @@ def map_viewpoint(map_points: np.ndarray, sensor_height: float) -> np.ndarray:
 
     A map has no single sensor, and its frame's origin usually lies on the floor, where the floor's normals would
     get a random sign. From here floors face up and ceilings down, as a robot's camera sees them."""
-    pts = np.asarray(map_points, dtype=np.float64)
+    pts = finite_points(map_points)
+    if len(pts) == 0:
+        return np.array([0.0, 0.0, sensor_height])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     return np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, float(np.percentile(pts[:, 2], 1.0)) + sensor_height])
 

@@ -94,13 +94,16 @@ class Localizer:
         c = self.cfg
         self.map = LocalizationMap(map_points, c.map_voxel, c.map_normal_radius, c.map_normal_max_nn, c.map_tile,
                                    fine_voxel=c.registration.voxel_size)
-        self.register_fn = register_fn or default_register_fn(c.registration)
+        # FF normals face the camera: a frame's its place in base_link, the map's its centre at camera height
+        self._camera = camera = c.T_base_sensor[:3, 3].copy()
+        map_view = map_viewpoint(map_points, camera[2])
+        self.register_fn = register_fn or default_register_fn(c.registration, (camera, map_view))
         self.engine: FFEngine | None = None
         self.descriptor_cache_status, self.descriptor_seconds = "off", 0.0
         if "ff_logo" in (c.tracking_refiner, c.global_method) or c.fallback == "ff":
             ff_reg = c.registration if c.ff_voxel is None else replace(c.registration, feature_voxel_size=c.ff_voxel)
             descriptors, self.descriptor_cache_status, self.descriptor_seconds = load_or_build(
-                map_points, ff_reg, descriptor_cache, c.map_tile, map_viewpoint(map_points, c.T_base_sensor[2, 3]))
+                map_points, ff_reg, descriptor_cache, c.map_tile, map_view)
             self.engine = FFEngine(descriptors, ff_reg, c.ff_max_points, c.ff_search_radius, c.ff_search_max_nn,
                                    c.ff_correspondences, c.ff_tracking_seeds, c.registration.seed)
         self.global_localizer = GlobalLocalizer(self.map, c, self.register_fn, self.engine)
@@ -246,7 +249,7 @@ class Localizer:
         if self.engine is None:
             return None
         if self._ff_memo[0] is not frame:
-            self._ff_memo = (frame, self.engine.describe_frame(frame.points, self.cfg.T_base_sensor[:3, 3]))
+            self._ff_memo = (frame, self.engine.describe_frame(frame.points, self._camera))
         return self._ff_memo[1]
 
     def _search_ff(self, frame: FramePoints) -> Described | None:
