@@ -450,8 +450,8 @@ class LocalizerRuntime:
                                msg.header.stamp, odometry=odom is not None)
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
             self._publish_pose(est, msg.header.stamp)
-        if est.accepted and est.mode == "global":
-            try:
+        if est.mode == "global" and (est.accepted or self.localizer.confirming):
+            try:  # an unconfirmed global pose is tracked through the dropped frames, for the next search to agree with
                 self._catch_up(stamp)
             except Exception as exc:  # noqa: BLE001 - the frame itself was handled and counted; only the catch-up is lost
                 self.get_logger().error(f"catch-up failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
@@ -492,6 +492,9 @@ class LocalizerRuntime:
                     last = t
                 except MalformedCloud:
                     continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
+            if self.localizer.confirming:
+                self.localizer.catch_up(frames)  # tracks the unconfirmed global pose; nothing is published
+                return
             estimates = self.localizer.catch_up(frames)
             for m, est in zip(msgs, estimates):
                 self.stats.on_caught_up(est.fitness, est.latency, m.header.stamp)

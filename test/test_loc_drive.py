@@ -60,7 +60,8 @@ def test_frames_that_fit_their_true_pose_poorly_stay_tracked(demo: Drive) -> Non
     assert true_fit["below_0.65"] > true_fit["below_min_fitness"]
     estimates = [loc.process(p, s) for s, p in part]
     errors = [registration_errors(e.pose, demo.truth[round(e.stamp, 6)])[1] for e in estimates if e.accepted]
-    assert estimates[0].accepted and len(errors) >= 23, [e.reason for e in estimates if not e.accepted]
+    # frame 0's global pose is confirmed by frame 1's search (global_confirm_frames)
+    assert estimates[1].accepted and len(errors) >= 22, [e.reason for e in estimates if not e.accepted]
     assert max(errors) < 0.1
 
 
@@ -74,4 +75,6 @@ def test_an_alias_after_a_jump_of_matcher_stereo_is_flagged(demo: Drive) -> None
     part = Drive(demo.frames[:24], demo.truth, demo.T_base_sensor, demo.map_points)
     run = run_jumps(part, LocalizerConfig(T_base_sensor=part.T_base_sensor), seed=0)
     assert not run.wrong and run.worst < 0.3, run.wrong
-    assert run.accepted_after_jump.get(0, 0) >= 10  # the first jump (frame 7) is relocalized and tracked
+    # the first jump (frame 7) is relocalized and tracked: frame 8's global pose waits for frame 13's search to agree
+    # (9-12 are ambiguous, with that pose as their best), then 13-20 are accepted
+    assert run.accepted_after_jump.get(0, 0) >= 8

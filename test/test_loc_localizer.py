@@ -1,6 +1,7 @@
 """Localizer state machine on a synthetic non-symmetric room: global start, tracking, kidnap, commands, bad frames."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,7 @@ def test_kidnapped_robot_is_flagged_and_relocalized(localizer_factory, scene: Sy
     after = _segment(xyz_rpy_to_matrix((10.0, 6.5, 0.0), (0.0, 0.0, -2.2)), 10, 1.0)
     res = _run(loc, scene, before + after)
     k = len(before)
-    assert all(e.accepted for e, _, _ in res[1:k])
+    assert all(e.accepted for e, _, _ in res[2:k])  # frame 0 is ambiguous here; frame 1's pose needs frame 2's search
     assert not res[k][0].accepted and res[k][0].status == "rejected"  # the jump is detected at once
     back = next(i for i in range(k, len(res)) if res[i][0].accepted)
     assert back - k < 5 and res[back][0].mode == "global" and res[back][1] < 0.05
@@ -102,22 +103,24 @@ def test_state_transitions_tracking_rejected_lost_relocalized(localizer_factory,
     assert seen[4] == ("tracking", "tracking")
     assert seen[5][0] == "rejected" and seen[6][0] == "rejected"
     assert seen[7][0] == "lost"  # third rejection in a row: lost, global localization tried on the same frame
-    assert seen[8] == ("tracking", "global")  # relocalized on the first good frame
-    assert all(s == ("tracking", "tracking") for s in seen[9:])
+    assert seen[8] == ("lost", "global")  # the first good frame's global pose, flagged until a second search agrees
+    assert seen[9] == ("tracking", "global")  # relocalized
+    assert all(s == ("tracking", "tracking") for s in seen[10:])
 
 
 def test_initial_pose_and_relocalize_command(localizer_factory, scene: SyntheticScene) -> None:
     loc = localizer_factory()
-    poses = _segment(xyz_rpy_to_matrix((4.0, 3.0, 0.0), (0.0, 0.0, 1.0)), 6, 0.0)
+    poses = _segment(xyz_rpy_to_matrix((4.0, 3.0, 0.0), (0.0, 0.0, 1.0)), 7, 0.0)
     hint = poses[0][1] @ xyz_rpy_to_matrix((0.6, -0.4, 0.0), (0.0, 0.0, np.radians(15.0)))
     loc.set_initial_pose(hint)
     res = _run(loc, scene, poses[:3])
-    assert res[0][0].accepted and res[0][0].mode == "global" and res[0][1] < 0.05
+    assert res[0][0].accepted and res[0][0].mode == "global" and res[0][1] < 0.05  # the hint's search: at once
     loc.relocalize()
     assert loc.state == "lost"
     res = _run(loc, scene, poses[3:])
-    assert res[0][0].mode == "global" and res[0][0].accepted and res[0][1] < 0.05
-    assert res[1][0].mode == "tracking"
+    assert not res[0][0].accepted and "unconfirmed" in res[0][0].reason  # a whole-map search: a second must agree
+    assert res[1][0].mode == "global" and res[1][0].accepted and res[1][1] < 0.05
+    assert res[2][0].mode == "tracking"
     with pytest.raises(ValueError):
         loc.set_initial_pose(np.full((4, 4), np.nan))
 
@@ -142,7 +145,8 @@ def test_bad_frames_are_flagged_not_fatal(localizer_factory, scene: SyntheticSce
 def test_ff_logo_tracking_recovers_a_prediction_far_off(localizer_factory, scene: SyntheticScene, refiner: str) -> None:
     """After a 0.5 s gap the robot is 0.6 m and 5 deg away from the constant-velocity prediction: FF around the predicted
     points finds it (within the jump limit widened for the gap), ICP from the prediction cannot."""
-    loc = localizer_factory(tracking_refiner=refiner, global_method="planar")
+    # one search places frame 1 (no confirmation): the track, and so the fitness history, this test was made on
+    loc = localizer_factory(tracking_refiner=refiner, global_method="planar", global_confirm_frames=1)
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 6, 0.0)
     res = _run(loc, scene, poses)
     assert all(e.accepted for e, _, _ in res[1:])
@@ -165,7 +169,7 @@ def test_long_gap_is_reacquired_on_the_newest_frame(localizer_factory, scene: Sy
     loc = localizer_factory(reacquire_gap=0.5 if reacquire else 1e9)
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 6, 0.0)
     res = _run(loc, scene, poses)
-    assert all(e.accepted for e, _, _ in res[1:])
+    assert all(e.accepted for e, _, _ in res[2:])  # frame 0 is ambiguous, frame 1's global pose needs frame 2's search
     stamp = poses[-1][0] + 2.0
     truth = poses[-1][1] @ xyz_rpy_to_matrix((1.5, 0.3, 0.0), (0.0, 0.0, np.radians(40.0)))
     e = loc.process(scene.frame(truth, np.random.default_rng(12)), stamp)
@@ -220,3 +224,99 @@ def test_sudden_input_jumps_never_accept_an_alias(analytic_demo: Path) -> None:
     run = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor), seed=0)
     assert not run.wrong and run.worst < 0.3, run.wrong
     assert all(run.accepted_after_jump.get(k, 0) >= 5 for k in range(4)), run.accepted_after_jump
+
+
+def _clear_start(n: int) -> list[tuple[float, np.ndarray]]:
+    """n poses from a place whose first frame the search places unambiguously."""
+    return _segment(xyz_rpy_to_matrix((4.0, 3.0, 0.0), (0.0, 0.0, 1.0)), n, 0.0)
+
+
+@pytest.mark.parametrize("confirm", [1, 2, 3])
+def test_a_whole_map_pose_is_accepted_once_that_many_frames_agree(localizer_factory, scene: SyntheticScene, confirm: int) -> None:
+    loc = localizer_factory(global_confirm_frames=confirm)
+    res = _run(loc, scene, _clear_start(confirm + 1))
+    assert [e.accepted for e, _, _ in res] == [False] * (confirm - 1) + [True, True]
+    assert all("unconfirmed" in e.reason and e.status == "initializing" for e, _, _ in res[: confirm - 1])
+    assert res[confirm - 1][0].mode == "global" and res[confirm - 1][1] < 0.05
+
+
+@pytest.mark.parametrize("confirm", [1, 2])
+def test_searches_that_disagree_are_never_accepted(localizer_factory, scene: SyntheticScene, confirm: int) -> None:
+    """The searches of frames 0-4 find a look-alike 3 m / 90 deg away (as on the matcher rooms drive), the truth, the
+    look-alike, the truth, the truth: with confirmation nothing is accepted until two consecutive searches agree, and
+    then the truth; without it the look-alike is accepted on frame 0."""
+    loc = localizer_factory(global_confirm_frames=confirm)
+    search = loc.global_localizer.search
+    offset = xyz_rpy_to_matrix((3.0, 0.0, 0.0), (0.0, 0.0, np.pi / 2))
+    schedule = iter([True, False, True, False, False])  # is this search's answer the look-alike?
+
+    def aliased(*args, **kwargs):
+        al, _, account = search(*args, **kwargs)
+        assert al is not None, account
+        al = replace(al, pose=al.pose @ offset) if next(schedule) else al
+        return al, al, account
+
+    loc.global_localizer.search = aliased
+    res = _run(loc, scene, _clear_start(6))
+    if confirm == 1:
+        assert res[0][0].accepted and res[0][1] > 2.5
+    else:
+        assert [e.accepted for e, _, _ in res] == [False, False, False, False, True, True]
+        assert [e.mode for e, _, _ in res] == ["global"] * 5 + ["tracking"]
+        assert all(t < 0.05 for e, t, _ in res if e.accepted)
+
+
+def test_catch_up_tracks_an_unconfirmed_pose_for_the_next_search(localizer_factory, scene: SyntheticScene) -> None:
+    """A search on frame 0, frames 1-12 tracked from its pose by catch_up (nothing accepted), the search of frame 13
+    agrees with where they got to: accepted, though 1.3 s (> max_prediction_dt) after frame 0."""
+    poses = _clear_start(14)
+    rng = np.random.default_rng(31)
+    frames = [(scene.frame(T, rng), stamp, None) for stamp, T in poses]
+    for advance in (True, False):
+        loc = localizer_factory()
+        first = loc.process(frames[0][0], frames[0][1])
+        assert not first.accepted and loc.confirming and "unconfirmed" in first.reason
+        if advance:
+            assert loc.catch_up(frames[1:13]) == []
+        last = loc.process(frames[13][0], frames[13][1])
+        assert last.accepted == advance, last.reason
+        if advance:
+            assert last.mode == "global" and registration_errors(last.pose, poses[13][1])[1] < 0.05
+
+
+@pytest.mark.parametrize("failed, accepted_on", [((1,), 2), ((1, 2), 4)])
+def test_one_failed_search_between_two_that_agree_is_tolerated(localizer_factory, scene: SyntheticScene,
+                                                                failed: tuple[int, ...], accepted_on: int) -> None:
+    """Searches that fail (no pose passes the gate) on the given frames: one between two agreeing ones still
+    confirms; two in a row start the confirmation again (global_confirm_max_misses = 1)."""
+    loc = localizer_factory()
+    search = loc.global_localizer.search
+    calls = iter(range(100))
+
+    def failing(*args, **kwargs):
+        return (None, None, "none passed the gate (test)") if next(calls) in failed else search(*args, **kwargs)
+
+    loc.global_localizer.search = failing
+    res = _run(loc, scene, _clear_start(accepted_on + 1))
+    assert [e.accepted for e, _, _ in res] == [False] * accepted_on + [True]
+    assert res[accepted_on][0].mode == "global" and res[accepted_on][1] < 0.05
+
+
+def test_an_ambiguous_search_whose_best_is_the_pending_pose_is_no_miss(localizer_factory, scene: SyntheticScene) -> None:
+    """Frames 1-2's searches are ambiguous, their best the pending pose of frame 0 (as after the matcher demo's
+    jumps): frame 3's search confirms it. An ambiguous search whose best is elsewhere counts as a miss."""
+    for elsewhere in (False, True):
+        loc = localizer_factory()
+        search = loc.global_localizer.search
+        offset = xyz_rpy_to_matrix((3.0, 0.0, 0.0), (0.0, 0.0, np.pi / 2))
+        calls = iter(range(100))
+
+        def ambiguous(*args, **kwargs):
+            al, top, account = search(*args, **kwargs)
+            if next(calls) in (1, 2):
+                return None, replace(top, pose=top.pose @ offset) if elsewhere else top, "ambiguous (test)"
+            return al, top, account
+
+        loc.global_localizer.search = ambiguous
+        res = _run(loc, scene, _clear_start(4))
+        assert [e.accepted for e, _, _ in res] == [False, False, False, not elsewhere]

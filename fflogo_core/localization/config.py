@@ -179,6 +179,16 @@ class LocalizerConfig:
     # (a single wall or slab fits anywhere along itself). Correct poses on the demo: 1-3 mm.
     global_max_translation_std: float = 0.05
     global_distinct_distance: float = 0.5
+    # A global pose found without an initial pose (start-up, after being lost) is accepted only once the searches
+    # of this many frames in a row (global_confirm_max_misses failed ones aside) agree on it: within
+    # global_distinct_distance plus what max_speed / max_yaw_rate_deg allow between them; frames in between, as the
+    # node's catch-up gets them, are tracked from it. Until then the frames are flagged. On the matcher rooms drive
+    # one search accepted a 90 deg alias 3.7 m off that the searches of the frames before and after called
+    # ambiguous (BENCHMARKS.md). 1: off.
+    global_confirm_frames: int = 2
+    # Failed searches (ambiguous, or none passing the gate) tolerated in a row between two that agree: on the matcher
+    # warehouse drive every other search of the right pose was ambiguous for 18 frames.
+    global_confirm_max_misses: int = 1
     # 'ff_logo' grid: crops of this radius around XY positions every global_grid_stride metres, global_ff_hypotheses
     # coarse poses from each.
     global_crop_radius: float = 10.0
@@ -205,6 +215,10 @@ class LocalizerConfig:
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise ValueError(f"T_base_sensor must be a finite 4x4 matrix, got shape {T.shape}")
         self.T_base_sensor = T
+        if int(self.global_confirm_frames) < 1:
+            raise ValueError(f"global_confirm_frames must be >= 1 (1: off), got {self.global_confirm_frames}")
+        if int(self.global_confirm_max_misses) < 0:
+            raise ValueError(f"global_confirm_max_misses must be >= 0, got {self.global_confirm_max_misses}")
         if isinstance(self.registration, dict):
             self.registration = RegistrationConfig.from_dict(self.registration)
 

@@ -96,9 +96,15 @@ class GlobalLocalizer:
                  ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, str]:
         """Best accepted alignment (or None) and a one-line account of the search (ff_frame: the frame's FF
         descriptors, for 'ff_logo'; radius: search radius around initial_pose, default global_initial_pose_radius)."""
+        best, _, account = self.search(fine_points, frame, initial_pose, ff_frame, radius)
+        return best, account
+
+    def search(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
+               ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, Alignment | None, str]:
+        """localize, with the highest-fitness hypothesis that passed the gate even when ambiguous: (accepted, top, account)."""
         hyps = self.hypotheses(fine_points, frame, initial_pose, ff_frame, radius)
-        best, why = self._best(hyps)
-        return best, f"{len(hyps)} hypotheses: {why}"
+        best, top, why = self._best(hyps)
+        return best, top, f"{len(hyps)} hypotheses: {why}"
 
     def hypotheses(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
                    ff_frame: Described | None = None, radius: float | None = None) -> list[Alignment]:
@@ -178,19 +184,20 @@ class GlobalLocalizer:
             log.debug("global: FF-LOGO on %d crop points: %.2f s", len(crop), time.perf_counter() - t)
         return out
 
-    def _best(self, hyps: list[Alignment]) -> tuple[Alignment | None, str]:
-        """Highest-fitness hypothesis that passes the gate and is not ambiguous, with the reason when none."""
+    def _best(self, hyps: list[Alignment]) -> tuple[Alignment | None, Alignment | None, str]:
+        """Highest-fitness hypothesis that passes the gate and is not ambiguous (or None), the highest that passes the
+        gate (or None), and the reason when none is accepted."""
         c = self.cfg
         verdicts = [gate(self.thresholds, h.fitness, h.inlier_rmse, h.pose, covariance=h.covariance) for h in hyps]
         ok = [h for h, v in zip(hyps, verdicts) if v.accepted]
         if not ok:
             top = max(range(len(hyps)), key=lambda i: hyps[i].fitness, default=None)
-            return None, "none passed the gate" + ("" if top is None else f" (best: {verdicts[top].reason})")
+            return None, None, "none passed the gate" + ("" if top is None else f" (best: {verdicts[top].reason})")
         best = max(ok, key=lambda h: h.fitness)
         for other in sorted(hyps, key=lambda h: -h.fitness):  # runner-up among all hypotheses, passing or not
             if other is best or pose_jump(best.pose, other.pose)[0] <= c.global_distinct_distance:
                 continue
             if other.fitness >= c.global_ambiguity_ratio * best.fitness:
-                return None, f"ambiguous: fitness {best.fitness:.3f} vs {other.fitness:.3f} at {pose_jump(best.pose, other.pose)[0]:.2f} m"
+                return None, best, f"ambiguous: fitness {best.fitness:.3f} vs {other.fitness:.3f} at {pose_jump(best.pose, other.pose)[0]:.2f} m"
             break
-        return best, f"best fitness {best.fitness:.3f}"
+        return best, best, f"best fitness {best.fitness:.3f}"

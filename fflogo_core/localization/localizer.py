@@ -8,7 +8,9 @@ in-place spins; or the planar search, or the full pipeline on the crop), gated w
 moved beyond the base tracking limits is flagged as ambiguous if the search within jump_check_radius finds a distinct
 pose that fits better; a frame tracking cannot place after a gap re-searches around the prediction; after
 `max_consecutive_rejections` rejections in a row the localizer declares itself lost and runs global localization on
-that same frame. A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
+that same frame. A pose of a whole-map search is accepted only once the searches of `global_confirm_frames`
+frames in a row agree on it (one failed search between them tolerated; frames in between, given to `catch_up`, are
+tracked from it). A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
 """
 from __future__ import annotations
@@ -83,6 +85,16 @@ def tracking_frame(sensor: np.ndarray, c: LocalizerConfig) -> FramePoints:
     return frame_points(transform_points(c.T_base_sensor, pts), ranges, c.stereo_sigma0, c.stereo_sigma_range2)
 
 
+@dataclass
+class Pending:
+    """An unconfirmed global pose: where it was (or was tracked to), when, how many searches agree, failed since."""
+
+    pose: np.ndarray
+    stamp: float
+    agreeing: int = 1
+    misses: int = 0
+
+
 class Localizer:
     """Stereo-frame-to-LiDAR-map localizer; see the module docstring for the state machine."""
 
@@ -121,6 +133,7 @@ class Localizer:
         self._ff_memo: tuple[FramePoints | None, Described | None] = (None, None)  # the last frame's FF descriptors
         self._odom: np.ndarray | None = None  # T_odom_base at the frame being processed, when odometry gave it
         self._velocity_prediction: np.ndarray | None = None  # constant velocity's, when odometry made the prediction
+        self._pending: Pending | None = None  # the global pose waiting for the next searches to agree
 
     # --- external commands ---------------------------------------------------------------------------------------
     def set_initial_pose(self, T_map_base: np.ndarray) -> None:
@@ -131,6 +144,7 @@ class Localizer:
         with self._lock:
             self._initial_pose = T.copy()
             self._lost = True
+            self._pending = None
             self.motion.reset()
 
     def relocalize(self) -> None:
@@ -139,6 +153,7 @@ class Localizer:
             self._initial_pose = None
             self._lost = True
             self._rejections = 0
+            self._pending = None
             self.motion.reset()
 
     @property
@@ -147,6 +162,11 @@ class Localizer:
         if not self._localized_once:
             return "initializing"
         return "lost" if self._lost else "tracking"
+
+    @property
+    def confirming(self) -> bool:
+        """True while a global pose waits for the searches of the next frames to agree (global_confirm_frames)."""
+        return self._lost and self._pending is not None
 
     # --- per frame -------------------------------------------------------------------------------------------------
     def process(self, points: np.ndarray, stamp: float, odom: np.ndarray | None = None) -> Estimate:
@@ -169,6 +189,9 @@ class Localizer:
         c = self.cfg
         out: list[Estimate] = []
         with self._lock:
+            if self.confirming:
+                self._advance_pending(frames)
+                return out
             for points, stamp, odom in frames:
                 t0 = time.perf_counter()
                 self._odom = odom
@@ -259,7 +282,11 @@ class Localizer:
     def _jump_limits(self, stamp: float) -> tuple[float, float]:
         """Tracking jump limits (m, deg), widened to what max_speed / max_yaw_rate_deg allow since the last pose."""
         c = self.cfg
-        dt = 0.0 if self._last_stamp is None else max(stamp - self._last_stamp, 0.0)
+        return self._reach(0.0 if self._last_stamp is None else max(stamp - self._last_stamp, 0.0))
+
+    def _reach(self, dt: float) -> tuple[float, float]:
+        """Tracking jump limits (m, deg) over dt s: the base limits, or what max_speed / max_yaw_rate_deg allow."""
+        c = self.cfg
         return max(c.max_jump_translation, c.max_speed * dt), max(c.max_jump_rotation_deg, c.max_yaw_rate_deg * dt)
 
     def _track(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, stamp: float,
@@ -395,19 +422,68 @@ class Localizer:
         """Global localization (near the initial pose when one was set); accept or flag."""
         c = self.cfg
         t = time.perf_counter()
-        al, account = self.global_localizer.localize(self._fine(sensor), frame, self._initial_pose, self._search_ff(frame))
+        al, top, account = self.global_localizer.search(self._fine(sensor), frame, self._initial_pose, self._search_ff(frame))
         timings["global"] = time.perf_counter() - t
         n = len(frame.points)
         if al is None:
+            self._missed(top, stamp)
             reason = f"global localization failed ({account})"
             return self._reject(stamp, prediction, "global", reason, n, timings)
+        if self._initial_pose is None and (agree := self._agreeing(al.pose, stamp)) < c.global_confirm_frames:
+            reason = f"relocalization unconfirmed: {agree} of {c.global_confirm_frames} frames agree ({account})"
+            return self._reject(stamp, prediction, "global", reason, n, timings)
         self._initial_pose = None
+        self._pending = None
         self._lost = False
         self._recent_fitness.clear()  # a new baseline for the consistency checks
         if prediction is None or not gate(self._thresholds(c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg),
                                           1.0, 0.0, al.pose, prediction).accepted:
             self.motion.reset()  # a real jump (kidnap, new initial pose): the old velocity means nothing
         return self._accept(al, stamp, "global", n, timings)
+
+    def _agreeing(self, pose: np.ndarray, stamp: float) -> int:
+        """How many consecutive frames' searches agree on pose (this frame's included); it becomes the pending pose.
+        Agreeing: within global_distinct_distance of the pending pose, plus the reach of the time between them."""
+        c = self.cfg
+        count = self._pending.agreeing + 1 if self._agrees(pose, stamp) else 1
+        self._pending = Pending(pose.copy(), stamp, count)
+        log.info("global pose %s: %d of %d frames agree", np.round(pose[:3, 3], 2), count, c.global_confirm_frames)
+        return count
+
+    def _agrees(self, pose: np.ndarray, stamp: float) -> bool:
+        """True when pose lies within global_distinct_distance of the pending pose, plus the reach of the time since
+        it (at most max_prediction_dt)."""
+        if (p := self._pending) is None:
+            return False
+        dt = stamp - p.stamp
+        reach_t, reach_r = self._reach(dt)
+        jump_t, jump_r = pose_jump(pose, p.pose)
+        return 0.0 < dt <= self.cfg.max_prediction_dt and jump_t <= self.cfg.global_distinct_distance + reach_t and jump_r <= reach_r
+
+    def _missed(self, top: Alignment | None, stamp: float) -> None:
+        """A search that accepted nothing: a miss against the pending pose (dropped after global_confirm_max_misses in a
+        row), unless it was ambiguous with the pending pose as its best (no evidence against it)."""
+        if self._pending is None or (top is not None and self._agrees(top.pose, stamp)):
+            return
+        self._pending.misses += 1
+        if self._pending.misses > self.cfg.global_confirm_max_misses:
+            self._pending = None
+
+    def _advance_pending(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> None:
+        """Track the pending global pose through frames newer than it (ICP from it, the tracking gate), so that the
+        next frame's search is compared with where the robot got to; stops at the first frame the gate rejects."""
+        c = self.cfg
+        args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
+        for points, stamp, _ in frames:
+            p = self._pending
+            frame = self._frame(self._valid(points))
+            if stamp <= p.stamp or len(frame.points) < c.min_frame_points:
+                continue
+            T = icp_point_to_plane(self.map, frame, p.pose, *args)
+            al = score(self.map, frame, T, c.eval_distance)
+            if not gate(self._thresholds(*self._reach(stamp - p.stamp)), al.fitness, al.inlier_rmse, T, p.pose, al.covariance).accepted:
+                return
+            p.pose, p.stamp = T, stamp
 
     def _reacquire(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, gap: float,
                    timings: dict[str, float]) -> tuple[Alignment | None, str]:
@@ -430,6 +506,7 @@ class Localizer:
         """Record an accepted pose and return its estimate."""
         self._localized_once = True
         self._rejections = 0
+        self._pending = None
         self._recent_fitness.append(al.fitness)
         self.motion.update(al.pose, stamp, self._odom)
         self._last_pose = al.pose.copy()
