@@ -39,6 +39,7 @@ class FrameStats:
     malformed: int = 0
     localized: int = 0
     caught_up: int = 0  # dropped frames tracked after a global search (also in dropped)
+    confirmed: int = 0  # frames published late, once a later frame's search confirmed their global pose
     malformed_by_category: Counter = field(default_factory=Counter)
     status: str = INITIALIZING
     failure: str = NONE
@@ -98,6 +99,12 @@ class FrameStats:
             self.fitness, self.alignment_ms, self.last_stamp = fitness, latency_s * 1e3, stamp
             self.last_outcome = "caught_up"
 
+    def on_confirmed(self, count: int) -> None:
+        """count earlier frames were published late: a later search confirmed the global pose they were placed from
+        (they stay counted as rejected or dropped)."""
+        with self._lock:
+            self.confirmed += count
+
     def on_error(self, status: str, message: str, stamp: Time) -> None:
         """The core raised on a frame (counted as processed and rejected; the node goes on)."""
         with self._lock:
@@ -129,7 +136,7 @@ class FrameStats:
                 "frames_received": self.received, "frames_processed": self.processed,
                 "frames_dropped": self.dropped, "frames_rejected": self.rejected,
                 "frames_malformed": self.malformed, "frames_localized": self.localized,
-                "frames_caught_up": self.caught_up,
+                "frames_caught_up": self.caught_up, "frames_confirmed": self.confirmed,
                 "malformed_categories": ",".join(f"{k}={v}" for k, v in sorted(self.malformed_by_category.items())),
                 "last_stamp": f"{self.last_stamp.sec}.{self.last_stamp.nanosec:09d}",
                 "last_outcome": self.last_outcome,

@@ -179,6 +179,7 @@ class LocalizerRuntime:
         self._slot = FrameQueue(int(s["worker_queue_depth"]))
         self._backlog: deque[PointCloud2] = deque(maxlen=max(int(s["catch_up_frames"]), 0))  # dropped, newest last
         self._backlog_lock = threading.Lock()
+        self._held: dict[float, Any] = {}  # header stamps of the frames placed from an unconfirmed global pose
         self._commands: list[tuple[str, np.ndarray | None]] = []
         self._cmd_lock = threading.Lock()
         self.last_initial_pose: np.ndarray | None = None  # the latest accepted /initialpose (z fitted)
@@ -448,6 +449,7 @@ class LocalizerRuntime:
         est = self.localizer.process(points, stamp, odom)
         self.stats.on_estimate(est.status, est.accepted, est.reason, est.mode, est.fitness, est.latency,
                                msg.header.stamp, odometry=odom is not None)
+        self._publish_confirmed(msg.header.stamp if self.localizer.confirming else None)
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
             self._publish_pose(est, msg.header.stamp)
         if est.mode == "global" and (est.accepted or self.localizer.confirming):
@@ -493,7 +495,8 @@ class LocalizerRuntime:
                 except MalformedCloud:
                     continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
             if self.localizer.confirming:
-                self.localizer.catch_up(frames)  # tracks the unconfirmed global pose; nothing is published
+                self.localizer.catch_up(frames)  # tracks the unconfirmed global pose; published once confirmed
+                self._held.update((f[1], m.header.stamp) for f, m in zip(frames, msgs))
                 return
             estimates = self.localizer.catch_up(frames)
             for m, est in zip(msgs, estimates):
@@ -505,6 +508,23 @@ class LocalizerRuntime:
             if len(estimates) < len(frames) or not estimates:
                 return
             after = frames[-1][1]
+
+    def _publish_confirmed(self, held: Any) -> None:
+        """Publish, oldest first, the earlier frames' poses that this frame's search confirmed; remember this frame's
+        header stamp (held) while its global pose waits for confirmation; forget the held stamps otherwise."""
+        confirmed = self.localizer.take_confirmed()
+        for est in confirmed:
+            if (stamp := self._held.get(est.stamp)) is not None:
+                self._publish_pose(est, stamp)
+        if confirmed:
+            self.stats.on_confirmed(sum(e.stamp in self._held for e in confirmed))
+            self.get_logger().info(f"global pose confirmed: {len(confirmed)} earlier frames published")
+        if held is None:
+            self._held.clear()
+            return
+        self._held[stamp_to_sec(held)] = held
+        while len(self._held) > 4 * int(self.settings["catch_up_frames"]) + 8:  # a long wait: only the newest count
+            self._held.pop(next(iter(self._held)))
 
     def _sensor_points(self, msg: PointCloud2) -> np.ndarray:
         """Points in sensor_frame (clouds in base_frame are moved there); MalformedCloud otherwise."""

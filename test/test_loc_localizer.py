@@ -238,6 +238,9 @@ def test_a_whole_map_pose_is_accepted_once_that_many_frames_agree(localizer_fact
     assert [e.accepted for e, _, _ in res] == [False] * (confirm - 1) + [True, True]
     assert all("unconfirmed" in e.reason and e.status == "initializing" for e, _, _ in res[: confirm - 1])
     assert res[confirm - 1][0].mode == "global" and res[confirm - 1][1] < 0.05
+    late = loc.take_confirmed()  # the earlier frames' poses, accepted once confirmed (the node publishes them late)
+    assert [e.stamp for e in late] == [e.stamp for e, _, _ in res[: confirm - 1]] and all(e.accepted for e in late)
+    assert loc.take_confirmed() == []
 
 
 @pytest.mark.parametrize("confirm", [1, 2])
@@ -280,8 +283,13 @@ def test_catch_up_tracks_an_unconfirmed_pose_for_the_next_search(localizer_facto
             assert loc.catch_up(frames[1:13]) == []
         last = loc.process(frames[13][0], frames[13][1])
         assert last.accepted == advance, last.reason
+        late = loc.take_confirmed()
         if advance:
             assert last.mode == "global" and registration_errors(last.pose, poses[13][1])[1] < 0.05
+            assert [e.stamp for e in late] == [stamp for stamp, _ in poses[:13]]  # frame 0 and the 12 tracked
+            assert all(e.accepted and registration_errors(e.pose, T)[1] < 0.05 for e, (_, T) in zip(late, poses))
+        else:
+            assert late == []
 
 
 @pytest.mark.parametrize("failed, accepted_on", [((1,), 2), ((1, 2), 4)])

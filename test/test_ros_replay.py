@@ -115,6 +115,7 @@ def test_replay_with_odometry_tf_chain_matches_ground_truth(tmp_path: Path) -> N
     s = res.summary
     assert res.node_returncode == 0, res.files["node_log"].read_text()[-2000:]
     assert s["published"] >= 28 and s["gross_errors"] == 0, s
+    assert s["node_frames_confirmed"] >= 1, s  # the first global pose, published once the next frame's search agreed
     assert s["node_frames_odometry"] >= 28 and s["tf_chain"] == "map->odom->base_link", s
     assert s["tf_lookup_pct"] >= 95 and s["tf_own_te_max_m"] <= s["te_max_m"] + 1e-3, s
     assert s["tf_te_median_m"] < 0.03, s

@@ -92,11 +92,19 @@ def run_localizer(drive: Drive, config: LocalizerConfig | None = None, odometry:
 
 def process_frames(loc: Localizer, drive: Drive, odometry: bool = False) -> list[Estimate]:
     """Every frame of the drive through loc, with the drive's odometry (interpolated at each stamp) as the motion
-    prior when asked (and recorded), else constant velocity."""
+    prior when asked (and recorded), else constant velocity. A frame placed from a global pose that a later search
+    confirmed gets that estimate, as the node publishes it late (Localizer.take_confirmed)."""
     buffer = OdometryBuffer(capacity=len(drive.odometry) + 2)
     for stamp, T in drive.odometry if odometry else ():
         buffer.add(stamp, T)
-    return [loc.process(pts, stamp, buffer.at(stamp)) for stamp, pts in drive.frames]
+    out: list[Estimate] = []
+    index: dict[float, int] = {}
+    for stamp, pts in drive.frames:
+        index[stamp] = len(out)
+        out.append(loc.process(pts, stamp, buffer.at(stamp)))
+        for est in loc.take_confirmed():  # published late, as the node does, once a later search confirmed them
+            out[index[est.stamp]] = est
+    return out
 
 
 def run_gicp(drive: Drive, T_first: np.ndarray, config: LocalizerConfig, start: int = 1) -> list[tuple[int, np.ndarray, float]]:

@@ -93,6 +93,7 @@ class Pending:
     stamp: float
     agreeing: int = 1
     misses: int = 0
+    track: list[Estimate] = field(default_factory=list)  # the frames placed from it so far, oldest first
 
 
 class Localizer:
@@ -134,6 +135,7 @@ class Localizer:
         self._odom: np.ndarray | None = None  # T_odom_base at the frame being processed, when odometry gave it
         self._velocity_prediction: np.ndarray | None = None  # constant velocity's, when odometry made the prediction
         self._pending: Pending | None = None  # the global pose waiting for the next searches to agree
+        self._confirmed: list[Estimate] = []  # earlier frames' poses of the global pose the last frame confirmed
 
     # --- external commands ---------------------------------------------------------------------------------------
     def set_initial_pose(self, T_map_base: np.ndarray) -> None:
@@ -145,6 +147,7 @@ class Localizer:
             self._initial_pose = T.copy()
             self._lost = True
             self._pending = None
+            self._confirmed = []
             self.motion.reset()
 
     def relocalize(self) -> None:
@@ -154,6 +157,7 @@ class Localizer:
             self._lost = True
             self._rejections = 0
             self._pending = None
+            self._confirmed = []
             self.motion.reset()
 
     @property
@@ -429,9 +433,10 @@ class Localizer:
             self._missed(top, stamp)
             reason = f"global localization failed ({account})"
             return self._reject(stamp, prediction, "global", reason, n, timings)
-        if self._initial_pose is None and (agree := self._agreeing(al.pose, stamp)) < c.global_confirm_frames:
+        if self._initial_pose is None and (agree := self._agreeing(al, stamp, n)) < c.global_confirm_frames:
             reason = f"relocalization unconfirmed: {agree} of {c.global_confirm_frames} frames agree ({account})"
             return self._reject(stamp, prediction, "global", reason, n, timings)
+        self._confirmed = [] if self._pending is None else self._pending.track[:-1]
         self._initial_pose = None
         self._pending = None
         self._lost = False
@@ -439,14 +444,26 @@ class Localizer:
         if prediction is None or not gate(self._thresholds(c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg),
                                           1.0, 0.0, al.pose, prediction).accepted:
             self.motion.reset()  # a real jump (kidnap, new initial pose): the old velocity means nothing
+        for e in self._confirmed[-1:]:  # the velocity from the last frame the confirmed pose was tracked to
+            self.motion.update(e.pose, e.stamp)
         return self._accept(al, stamp, "global", n, timings)
 
-    def _agreeing(self, pose: np.ndarray, stamp: float) -> int:
-        """How many consecutive frames' searches agree on pose (this frame's included); it becomes the pending pose.
-        Agreeing: within global_distinct_distance of the pending pose, plus the reach of the time between them."""
+    def take_confirmed(self) -> list[Estimate]:
+        """The poses, now accepted, of the earlier frames that the global pose confirmed by the last frame placed
+        (its first search's frame and those tracked from it, oldest first); each is returned once."""
+        with self._lock:
+            out, self._confirmed = self._confirmed, []
+            return out
+
+    def _agreeing(self, al: Alignment, stamp: float, n: int) -> int:
+        """How many consecutive frames' searches agree on al's pose (this frame's included); it becomes the pending
+        pose. Agreeing: within global_distinct_distance of the pending pose, plus the reach of the time between them."""
         c = self.cfg
-        count = self._pending.agreeing + 1 if self._agrees(pose, stamp) else 1
-        self._pending = Pending(pose.copy(), stamp, count)
+        pose = al.pose
+        agrees = self._agrees(pose, stamp)
+        count = self._pending.agreeing + 1 if agrees else 1
+        track = self._pending.track if agrees else []
+        self._pending = Pending(pose.copy(), stamp, count, track=track + [self._estimate(al, stamp, "global", n)])
         log.info("global pose %s: %d of %d frames agree", np.round(pose[:3, 3], 2), count, c.global_confirm_frames)
         return count
 
@@ -470,10 +487,11 @@ class Localizer:
             self._pending = None
 
     def _advance_pending(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> None:
-        """Track the pending global pose through frames newer than it (ICP from it, the tracking gate), so that the
-        next frame's search is compared with where the robot got to; stops at the first frame the gate rejects."""
+        """Track the pending global pose through frames newer than it (ICP from it, the tracking gate; a rejected frame
+        is skipped), so that the next frame's search is compared with where the robot got to."""
         c = self.cfg
         args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
+        tracked = 0
         for points, stamp, _ in frames:
             p = self._pending
             frame = self._frame(self._valid(points))
@@ -481,9 +499,11 @@ class Localizer:
                 continue
             T = icp_point_to_plane(self.map, frame, p.pose, *args)
             al = score(self.map, frame, T, c.eval_distance)
-            if not gate(self._thresholds(*self._reach(stamp - p.stamp)), al.fitness, al.inlier_rmse, T, p.pose, al.covariance).accepted:
-                return
-            p.pose, p.stamp = T, stamp
+            if gate(self._thresholds(*self._reach(stamp - p.stamp)), al.fitness, al.inlier_rmse, T, p.pose, al.covariance).accepted:
+                p.pose, p.stamp = T, stamp
+                p.track.append(self._estimate(al, stamp, "tracking", len(frame.points)))
+                tracked += 1
+        log.info("unconfirmed global pose tracked through %d of %d frames", tracked, len(frames))
 
     def _reacquire(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, gap: float,
                    timings: dict[str, float]) -> tuple[Alignment | None, str]:
@@ -512,7 +532,12 @@ class Localizer:
         self._last_pose = al.pose.copy()
         self._last_stamp = stamp
         self._last_covariance = al.covariance
-        return Estimate(stamp, al.pose.copy(), al.covariance, "tracking", mode, al.fitness, al.inlier_rmse, 0.0, "", n, timings)
+        return self._estimate(al, stamp, mode, n, timings)
+
+    @staticmethod
+    def _estimate(al: Alignment, stamp: float, mode: Mode, n: int, timings: dict[str, float] | None = None) -> Estimate:
+        """The accepted estimate of al."""
+        return Estimate(stamp, al.pose.copy(), al.covariance, "tracking", mode, al.fitness, al.inlier_rmse, 0.0, "", n, timings or {})
 
     def _reject(self, stamp: float, prediction: np.ndarray | None, mode: Mode, reason: str, n: int,
                 timings: dict[str, float]) -> Estimate:
