@@ -94,6 +94,7 @@ class Pending:
     agreeing: int = 1
     misses: int = 0
     track: list[Estimate] = field(default_factory=list)  # the frames placed from it so far, oldest first
+    motion: MotionModel = field(default_factory=MotionModel)  # constant velocity over the track
 
 
 class Localizer:
@@ -463,7 +464,9 @@ class Localizer:
         agrees = self._agrees(pose, stamp)
         count = self._pending.agreeing + 1 if agrees else 1
         track = self._pending.track if agrees else []
-        self._pending = Pending(pose.copy(), stamp, count, track=track + [self._estimate(al, stamp, "global", n)])
+        motion = self._pending.motion if agrees else MotionModel(c.max_prediction_dt)
+        motion.update(pose, stamp)
+        self._pending = Pending(pose.copy(), stamp, count, track=track + [self._estimate(al, stamp, "global", n)], motion=motion)
         log.info("global pose %s: %d of %d frames agree", np.round(pose[:3, 3], 2), count, c.global_confirm_frames)
         return count
 
@@ -487,8 +490,9 @@ class Localizer:
             self._pending = None
 
     def _advance_pending(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> None:
-        """Track the pending global pose through frames newer than it (ICP from it, the tracking gate; a rejected frame
-        is skipped), so that the next frame's search is compared with where the robot got to."""
+        """Track the pending global pose through frames newer than it (ICP from its constant-velocity prediction, the
+        tracking gate; a rejected frame is skipped), so that the next frame's search is compared with where the robot
+        got to."""
         c = self.cfg
         args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
         tracked = 0
@@ -497,10 +501,12 @@ class Localizer:
             frame = self._frame(self._valid(points))
             if stamp <= p.stamp or len(frame.points) < c.min_frame_points:
                 continue
-            T = icp_point_to_plane(self.map, frame, p.pose, *args)
+            prediction = p.motion.predict(stamp)  # constant velocity along the track (none yet: its last pose)
+            T = icp_point_to_plane(self.map, frame, prediction, *args)
             al = score(self.map, frame, T, c.eval_distance)
-            if gate(self._thresholds(*self._reach(stamp - p.stamp)), al.fitness, al.inlier_rmse, T, p.pose, al.covariance).accepted:
+            if gate(self._thresholds(*self._reach(stamp - p.stamp)), al.fitness, al.inlier_rmse, T, prediction, al.covariance).accepted:
                 p.pose, p.stamp = T, stamp
+                p.motion.update(T, stamp)
                 p.track.append(self._estimate(al, stamp, "tracking", len(frame.points)))
                 tracked += 1
         log.info("unconfirmed global pose tracked through %d of %d frames", tracked, len(frames))
