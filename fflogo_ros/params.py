@@ -134,7 +134,7 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "reacquire_gap": "a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction",
     "reacquire_max_radius": "largest radius (m) of that search",
     "global_ff_hypotheses": "global localization: FF coarse poses per map crop",
-    "global_confirm_frames": "a whole-map global pose is accepted once this many consecutive frames' searches agree (1 = off)",
+    "global_confirm_frames": "a whole-map global pose is accepted once the searches of this many frames in a row agree (1 = off)",
     "global_confirm_max_misses": "failed searches tolerated in a row between two that agree on the global pose",
     "global_polish_top": "global localization: ICP-polish only this many best-ranked FF poses",
     "icp_max_distance": "tracking ICP correspondence distance (m)",
