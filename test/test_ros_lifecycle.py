@@ -64,7 +64,9 @@ def test_lifecycle_transitions_and_poses_only_while_active(tmp_path: Path) -> No
     rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
     node = LifecycleLocalizerNode(context=ctx, parameter_overrides=[
         Parameter("map_path", value=str(tmp_path / "missing.pcd")), Parameter("extrinsic.xyz", value=xyz),
-        Parameter("extrinsic.rpy", value=rpy), Parameter("diagnostics_period", value=0.2)])
+        Parameter("extrinsic.rpy", value=rpy), Parameter("diagnostics_period", value=0.2),
+        # one pose per frame from the first: the global confirmation is the localizer's and the replay tests' to check
+        Parameter("localizer.global_confirm_frames", value=1)])
     mgr = Manager(ctx)
     executor = MultiThreadedExecutor(num_threads=3, context=ctx)
     executor.add_node(node)
