@@ -512,13 +512,12 @@ class LocalizerRuntime:
     def _publish_confirmed(self, held: Any) -> None:
         """Publish, oldest first, the earlier frames' poses that this frame's search confirmed; remember this frame's
         header stamp (held) while its global pose waits for confirmation; forget the held stamps otherwise."""
-        confirmed = self.localizer.take_confirmed()
-        for est in confirmed:
-            if (stamp := self._held.get(est.stamp)) is not None:
-                self._publish_pose(est, stamp)
-        if confirmed:
-            self.stats.on_confirmed(sum(e.stamp in self._held for e in confirmed))
-            self.get_logger().info(f"global pose confirmed: {len(confirmed)} earlier frames published")
+        late = [(est, self._held[est.stamp]) for est in self.localizer.take_confirmed() if est.stamp in self._held]
+        for est, stamp in late:
+            self._publish_pose(est, stamp)
+        if late:
+            self.stats.on_confirmed(len(late))
+            self.get_logger().info(f"global pose confirmed: {len(late)} earlier frames published")
         if held is None:
             self._held.clear()
             return

@@ -13,6 +13,7 @@ import argparse
 import json
 import logging
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -97,12 +98,18 @@ def process_frames(loc: Localizer, drive: Drive, odometry: bool = False) -> list
     buffer = OdometryBuffer(capacity=len(drive.odometry) + 2)
     for stamp, T in drive.odometry if odometry else ():
         buffer.add(stamp, T)
+    return localize_in_order(loc, ((pts, stamp, buffer.at(stamp)) for stamp, pts in drive.frames))
+
+
+def localize_in_order(loc: Localizer, frames: Iterable[tuple[np.ndarray, float, np.ndarray | None]]) -> list[Estimate]:
+    """loc.process on each (points, stamp, odom) in order; a frame placed from a global pose that a later search
+    confirmed gets that late estimate, as the node publishes it (Localizer.take_confirmed)."""
     out: list[Estimate] = []
     index: dict[float, int] = {}
-    for stamp, pts in drive.frames:
+    for points, stamp, odom in frames:
         index[stamp] = len(out)
-        out.append(loc.process(pts, stamp, buffer.at(stamp)))
-        for est in loc.take_confirmed():  # published late, as the node does, once a later search confirmed them
+        out.append(loc.process(points, stamp, odom))
+        for est in loc.take_confirmed():
             out[index[est.stamp]] = est
     return out
 

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry import invert, registration_errors, transform_points, xyz_rpy_to_matrix
-from .bench import Drive, parse_variant, read_drive
+from .bench import Drive, localize_in_order, parse_variant, read_drive
 from .config import LocalizerConfig
-from .localizer import Estimate, Localizer
+from .localizer import Localizer
 
 GROSS_M = 0.3
 
@@ -36,20 +36,17 @@ class JumpRun:
 def run_jumps(drive: Drive, config: LocalizerConfig, seed: int = 0, period: int = 14, distance: float = 1.9) -> JumpRun:
     """Localize the drive's frames with a jump every period frames (the first at period // 2); a frame placed from a
     global pose that a later search confirmed is scored with that late estimate (Localizer.take_confirmed)."""
-    loc = Localizer(drive.map_points, config)
     T_bs, jump, rng, out = drive.T_base_sensor, np.eye(4), np.random.default_rng(seed), JumpRun()
-    frames: list[tuple[Estimate, np.ndarray]] = []
-    index: dict[float, int] = {}
-    for i, (stamp, points) in enumerate(drive.frames):
+    jumps = []
+    for i in range(len(drive.frames)):
         if i % period == period // 2:
             a, yaw = rng.uniform(0, 2 * np.pi), rng.uniform(-np.pi, np.pi)
             jump = xyz_rpy_to_matrix((distance * np.cos(a), distance * np.sin(a), 0.0), (0.0, 0.0, yaw)) @ jump
-        est = loc.process(transform_points(invert(T_bs) @ jump @ T_bs, points), stamp)
-        index[stamp] = len(frames)
-        frames.append((est, drive.truth[round(stamp, 6)] @ invert(jump)))
-        for late in loc.take_confirmed():
-            frames[index[late.stamp]] = (late, frames[index[late.stamp]][1])
-    for i, (est, truth) in enumerate(frames):
+        jumps.append(jump)
+    moved = ((transform_points(invert(T_bs) @ J @ T_bs, points), stamp, None) for (stamp, points), J in zip(drive.frames, jumps))
+    estimates = localize_in_order(Localizer(drive.map_points, config), moved)
+    for i, (est, (stamp, _), J) in enumerate(zip(estimates, drive.frames, jumps)):
+        truth = drive.truth[round(stamp, 6)] @ invert(J)
         te = registration_errors(est.pose, truth)[1] if est.pose is not None else float("nan")
         if "jump_check" in est.timings:
             out.jump_checks.append(est.timings["jump_check"])
