@@ -28,7 +28,7 @@ def mutual_topk_for(num_correspondences: int) -> int:
 # Lengths that follow voxel_size unless set explicitly: value = factor x voxel_size (the factors reproduce the
 # indoor defaults at the paper's 0.05 m voxel: 6 m source range, 0.1 m FF grid, 0.25 m divergence limit).
 SCALED_LENGTHS: dict[str, float] = {"source_max_range": 120.0, "feature_voxel_size": 2.0,
-                                    "divergence_max_translation": 5.0}
+                                    "divergence_max_translation": 5.0, "go_max_range": 80.0}
 # Named scales: RegistrationConfig.preset(name) (README lists them)
 PRESETS: dict[str, float] = {"indoor": 0.05, "outdoor": 0.3}
 
@@ -59,7 +59,7 @@ def reject_unknown_keys(cls: type, data: dict[str, Any]) -> None:
 class RegistrationConfig:
     """FF-LOGO parameters; defaults follow the paper (voxel 0.05 m, n=8 key points, radius 1.5 x d(p,S)_max).
 
-    voxel_size is the one scale knob: every length is a factor of it, and the three absolute lengths
+    voxel_size is the one scale knob: every length is a factor of it, and the four absolute lengths
     (SCALED_LENGTHS) are None = follow voxel_size; read them resolved through the *_m properties.
     """
 
@@ -130,6 +130,16 @@ class RegistrationConfig:
     icp_kernel: str = "tukey"  # beyond the paper: robust loss (none = plain least squares as in the paper)
     icp_kernel_factor: float = 0.4  # final kernel scale x voxel_size
     icp_anneal_stages: int = 3  # kernel scale shrinks from the ICP max distance to the final scale over these stages
+    # GO (the final global ICP, also LOGO's polish) runs a second pass on the source points near the source's viewpoint,
+    # where stereo depth (sigma_z ~ z^2) is still accurate: within the smallest of go_range_steps x go_max_range whose
+    # matched points (>= go_min_points) leave no degree of freedom free (degeneracy_eig_ratio). Far stereo reads too
+    # far on real KITTI (BENCHMARKS.md); None: 80 x voxel (24 m outdoors, 4 m indoors); 0 = off
+    go_max_range: float | None = None
+    go_range_steps: tuple[float, ...] = (0.5, 0.625, 0.75, 0.875, 1.0)
+    # the near pass is kept only when the far points it leaves out read this much x voxel too far (or too near) along
+    # their rays: a range-dependent depth bias (real KITTI stereo), not zero-mean noise (the analytic simulator)
+    go_min_bias_factor: float = 0.25
+    go_min_points: int = 300
     fitness_distance_factor: float = 1.5  # reported fitness / inlier_rmse: inlier distance x voxel_size
     # beyond the paper (each measured in the ablation)
     degeneracy_check: bool = True
@@ -170,6 +180,11 @@ class RegistrationConfig:
     def source_max_range_m(self) -> float:
         """Source range cap (m); 0 = off."""
         return self._length("source_max_range")
+
+    @property
+    def go_max_range_m(self) -> float:
+        """GO's source range from the viewpoint (m); 0 = all points."""
+        return self._length("go_max_range")
 
     @property
     def feature_voxel_m(self) -> float:

@@ -129,9 +129,66 @@ def _icp_args(config: "RegistrationConfig") -> dict:  # noqa: F821
 
 
 def refine_go(source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig") -> RefineResult:  # noqa: F821
-    """GO: one global point-to-plane ICP of all of K^ against L~ from T_init."""
-    res = icp_point_to_plane(source.points, to_o3d(target.points, target.normals), T_init, **_icp_args(config))
-    return RefineResult(res.transformation, "go")
+    """GO: one global point-to-plane ICP of all of K^ against L~ from T_init; then, with config.go_max_range, a second
+    ICP from its pose of the source's near points (go_near_points), kept when the far points it leaves out read too
+    far or too near along their rays (range_bias): a depth bias that grows with range, as real stereo has."""
+    tgt = to_o3d(target.points, target.normals)
+    full = icp_point_to_plane(source.points, tgt, T_init, **_icp_args(config))
+    near = go_near_points(source, target, full, config)
+    if near is None:
+        return RefineResult(full.transformation, "go")
+    T = icp_point_to_plane(source.points[near], tgt, full.transformation, **_icp_args(config)).transformation
+    bias = range_bias(source.points[~near], source.sensor(), target, T, config.icp_max_distance_factor * config.voxel_size)
+    if abs(bias) < config.go_min_bias_factor * config.voxel_size:
+        log.debug("GO near pass: far points' range bias %.3f m; keeping the full pass", bias)
+        return RefineResult(full.transformation, "go")
+    log.debug("GO near pass kept: far points' range bias %.3f m", bias)
+    return RefineResult(T, "go")
+
+
+def range_bias(points: np.ndarray, viewpoint: np.ndarray, target: Cloud, T: np.ndarray, max_distance: float) -> float:
+    """Median signed distance (m) that source points moved by T must travel along their rays from the viewpoint to
+    reach the target's plane at their nearest target point (within max_distance; grazing rays left out): > 0 when
+    they read too near, < 0 too far; 0 when none qualifies."""
+    if len(points) == 0 or len(target.points) == 0:
+        return 0.0
+    moved = transform_points(T, points)
+    origin = transform_points(T, viewpoint[None])[0]
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(target.points, dtype=np.float64)))
+    nns.knn_index()
+    idx, d2 = (a.numpy()[:, 0] for a in nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(moved)), 1))
+    rays = moved - origin
+    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+    n = target.normals[idx]
+    cos = np.einsum("ij,ij->i", n, rays)
+    ok = (d2 < max_distance**2) & (np.abs(cos) > 0.3)
+    if not ok.any():
+        return 0.0
+    along = np.einsum("ij,ij->i", n[ok], target.points[idx[ok]] - moved[ok]) / cos[ok]
+    return float(np.median(along))
+
+
+def go_near_points(source: Cloud, target: Cloud, full: IcpResult, config: "RegistrationConfig") -> np.ndarray | None:  # noqa: F821
+    """GO's near pass: a mask of the source points within the smallest range of go_range_steps x go_max_range from the
+    viewpoint whose matches in the full pass (at least go_min_points) constrain every degree of freedom (point-to-plane
+    eigenvalue ratio >= degeneracy_eig_ratio; a road alone does not); None when none does, when go_max_range is 0,
+    or when every point is that near."""
+    limit = config.go_max_range_m
+    corr = full.correspondences
+    if limit <= 0.0 or len(corr) < 6:
+        return None
+    dist = np.linalg.norm(source.points - source.sensor(), axis=1)
+    matched = transform_points(full.transformation, source.points[corr[:, 0]])
+    for step in sorted(config.go_range_steps):
+        near = dist <= step * limit
+        if near.all():
+            return None
+        sel = near[corr[:, 0]]
+        if sel.sum() >= config.go_min_points and point_to_plane_eig_ratio(
+                matched[sel], target.normals[corr[sel, 1]]) >= config.degeneracy_eig_ratio:
+            log.debug("GO near pass: %d of %d source points within %.1f m", int(near.sum()), len(near), step * limit)
+            return near
+    return None
 
 
 def refine_patch(

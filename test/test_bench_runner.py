@@ -127,6 +127,8 @@ def test_variants_become_ours_rows_with_their_overrides() -> None:
     assert m.name == "v-c1000" and m.group == "ours" and m.label.startswith("FF (auto")
     assert m.run.refine == "none" and dict(m.run.overrides) == {"num_correspondences": 1000,
                                                                 "hypothesis_score": "fitness"}
+    (p,) = variant_methods(("p:logo_polish=False,logo_select=true",))  # Python's and JSON's booleans
+    assert dict(p.run.overrides) == {"logo_polish": False, "logo_select": True}
     assert [x.name for x in resolve(["icp"], None, ("a:refine=go",))] == ["icp", "v-a"]
     with pytest.raises(ValueError, match="num_corespondences"):
         variant_methods(("typo:num_corespondences=5",))

@@ -109,6 +109,7 @@ def test_lengths_follow_voxel_size_unless_set() -> None:
     indoor, outdoor = RegistrationConfig(), RegistrationConfig(voxel_size=0.3)
     assert (indoor.source_max_range_m, indoor.feature_voxel_m, indoor.divergence_max_translation_m) == (6.0, 0.1, 0.25)
     assert outdoor.source_max_range_m == pytest.approx(36.0) and outdoor.feature_voxel_m == pytest.approx(0.6)
+    assert (indoor.go_max_range_m, outdoor.go_max_range_m) == (pytest.approx(4.0), pytest.approx(24.0))
     assert outdoor.divergence_max_translation_m == pytest.approx(1.5)
     assert RegistrationConfig(voxel_size=0.3, source_max_range=10.0).source_max_range_m == 10.0
     assert RegistrationConfig.preset("outdoor").voxel_size == 0.3 and RegistrationConfig.preset("indoor").voxel_size == 0.05

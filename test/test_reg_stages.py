@@ -1,6 +1,8 @@
 """Stage tests with known answers: sampling, matching, FPS/patches, fusion, LOGO refinement, degeneracy checks."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -8,10 +10,11 @@ from fflogo_core import RegistrationConfig, prepare, refine_from
 from fflogo_core.coarse import batched_kabsch, lgr_coarse
 from fflogo_core.config import mutual_topk_for
 from fflogo_core.fusion import fuse_local_transforms
-from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
+from fflogo_core.geometry import make_transform, random_rigid, registration_errors, to_o3d, transform_points
 from fflogo_core.keyregions import farthest_point_sampling, key_regions
 from fflogo_core.matching import gaussian_correlation, mutual_topk, normalize_features
-from fflogo_core.refine import fitness_of, point_to_plane_eig_ratio, refine_logo
+from fflogo_core.refine import (fitness_of, go_near_points, icp_point_to_plane, point_to_plane_eig_ratio, range_bias,
+                                 refine_go, refine_logo)
 from fflogo_core.verify import select_hypothesis
 from fflogo_core.sampling import isopycnic_sample
 from scipy.spatial.transform import Rotation
@@ -198,3 +201,41 @@ def test_logo_select_lets_a_patch_hypothesis_beat_a_stuck_fusion(scene_clouds) -
     re, te = registration_errors(sel.transformation, np.eye(4))
     assert sel.method == "logo:patch" and {p.status for p in sel.patches} == {"diverged"}
     assert re < 0.5 and te < 0.01, (re, te)
+
+
+def test_go_near_pass_keeps_go_on_the_near_points() -> None:
+    """GO's near pass: far points read 2 cm too far along their rays (a range-dependent stereo bias) pull the full
+    pass with them; the near pass (go_max_range) re-aligns on the near points and is kept, since the far points
+    show the bias. Without a bias the full pass stands. The smallest range whose matches are not degenerate is
+    taken; too few near points or every point near -> no pass."""
+    rng = np.random.default_rng(7)
+    mesh = scene_mesh(7)
+    cfg = RegistrationConfig()
+    clean, tgt = sample_surface(mesh, 30_000, rng, 0.002), sample_surface(mesh, 12_000, rng, 0.002)
+    view = np.array([0.5, 0.5, 1.0])
+    dist = np.linalg.norm(clean - view, axis=1)
+    near = float(np.percentile(dist, 35))
+    far = dist > near
+    biased = clean.copy()
+    biased[far] += (clean[far] - view) / dist[far, None] * 0.02
+    L = prepare(tgt, cfg)
+    on, off = RegistrationConfig(go_max_range=near, go_min_bias_factor=0.2), RegistrationConfig(go_max_range=0.0)
+
+    def go(points: np.ndarray, config: RegistrationConfig) -> np.ndarray:
+        return refine_go(prepare(points, cfg, viewpoint=view), L, np.eye(4), config).transformation
+
+    te_all, te_near = (registration_errors(go(biased, c), np.eye(4))[1] for c in (off, on))
+    assert te_all > 0.004 and te_near < 0.002, (te_all, te_near)
+    K = prepare(biased, cfg, viewpoint=view)
+    k_dist = np.linalg.norm(K.points - view, axis=1)
+    assert range_bias(K.points[k_dist > near], view, L, np.eye(4), 0.15) < -0.015  # reads too far
+    assert np.allclose(go(clean, on), go(clean, off))  # zero-mean noise: the near pass is not kept
+    assert np.allclose(go(biased, replace(on, go_min_bias_factor=0.5)), go(biased, off))  # 2 cm < 0.5 x 5 cm
+    full = icp_point_to_plane(K.points, to_o3d(L.points, L.normals), np.eye(4), 0.15, 30, kernel="tukey",
+                              kernel_scale=0.02, anneal_stages=3)
+    picked = go_near_points(K, L, full, on)
+    # within 0.5 and 0.625 x near the matches are degenerate (eigenvalue ratio < 0.02): the 0.75 step is taken
+    assert picked is not None and int(picked.sum()) == int((k_dist <= 0.75 * near).sum())
+    assert int(go_near_points(K, L, full, replace(on, degeneracy_eig_ratio=0.01)).sum()) == int((k_dist <= 0.5 * near).sum())
+    assert go_near_points(K, L, full, replace(on, go_min_points=len(K.points))) is None
+    assert go_near_points(K, L, full, replace(on, go_max_range=10.0 * near)) is None  # every point that near: no pass

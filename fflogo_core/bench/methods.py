@@ -229,7 +229,9 @@ def _logo_ablation() -> list[Method]:
 
 
 def _value(text: str) -> Any:
-    """A variant's field value: JSON (numbers, true/false, lists) or else the plain string."""
+    """A variant's field value: JSON (numbers, true/false, lists), True/False, or else the plain string."""
+    if text in ("True", "False"):
+        return text == "True"
     try:
         return json.loads(text)
     except json.JSONDecodeError:
