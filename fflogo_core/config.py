@@ -139,7 +139,7 @@ class RegistrationConfig:
     # the near pass is kept only when the far points it leaves out read this much x voxel too far (or too near) along
     # their rays: a range-dependent depth bias (real KITTI stereo), not zero-mean noise (the analytic simulator)
     go_min_bias_factor: float = 0.25
-    go_min_points: int = 300
+    go_min_points: int = 300  # fewer matched near points at a step -> the next step (none left: no near pass)
     fitness_distance_factor: float = 1.5  # reported fitness / inlier_rmse: inlier distance x voxel_size
     # beyond the paper (each measured in the ablation)
     degeneracy_check: bool = True

@@ -9,7 +9,7 @@ import open3d as o3d
 
 from .features.base import Cloud
 from .fusion import fuse_local_transforms
-from .geometry import invert, rotation_error_deg, to_o3d, transform_points
+from .geometry import invert, knn_search, rotation_error_deg, to_o3d, transform_points
 from .keyregions import key_regions
 from .verify import select_hypothesis
 
@@ -154,14 +154,12 @@ def range_bias(points: np.ndarray, viewpoint: np.ndarray, target: Cloud, T: np.n
         return 0.0
     moved = transform_points(T, points)
     origin = transform_points(T, viewpoint[None])[0]
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(target.points, dtype=np.float64)))
-    nns.knn_index()
-    idx, d2 = (a.numpy()[:, 0] for a in nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(moved)), 1))
+    idx, dist = (a[:, 0] for a in knn_search(target.points, moved, 1))
     rays = moved - origin
     rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
     n = target.normals[idx]
     cos = np.einsum("ij,ij->i", n, rays)
-    ok = (d2 < max_distance**2) & (np.abs(cos) > 0.3)
+    ok = (dist < max_distance) & (np.abs(cos) > 0.3)
     if not ok.any():
         return 0.0
     along = np.einsum("ij,ij->i", n[ok], target.points[idx[ok]] - moved[ok]) / cos[ok]

@@ -4,9 +4,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 import torch
 
+from ..geometry import knn_search
 from .config import PrepareConfig
 
 
@@ -40,15 +40,6 @@ class PreparedCloud:
             t = torch.from_numpy(np.ascontiguousarray(arr))
             out[name] = t.to(device=device, dtype=dtype) if t.is_floating_point() else t.to(device)
         return out
-
-
-def knn_search(data: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (int64) and distances of the k nearest data points of every query (Open3D NNS)."""
-    k = max(1, min(k, len(data)))
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(data, dtype=np.float64)))
-    nns.knn_index()
-    idx, d2 = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
-    return idx.numpy().astype(np.int64), np.sqrt(np.maximum(d2.numpy(), 0.0))
 
 
 def farthest_point_sampling(points: np.ndarray, spacing: float, max_count: int) -> np.ndarray:
