@@ -12,6 +12,7 @@ ScoreKind = Literal["fitness", "structure"]
 TargetSetKind = Literal["coupled", "all"]
 FallbackKind = Literal["go", "coarse"]
 DegeneracyAction = Literal["drop", "weight"]
+DepthBiasKind = Literal["auto", "disparity", "near", "off"]
 
 # Paper, Sec. IV-A: mutual top-k with k=1 for 250/500/1000 correspondences, k=2 for 2500, k=3 for 5000.
 TOPK_SCHEDULE: dict[int, int] = {250: 1, 500: 1, 1000: 1, 2500: 2, 5000: 3}
@@ -29,6 +30,9 @@ def mutual_topk_for(num_correspondences: int) -> int:
 # indoor defaults at the paper's 0.05 m voxel: 6 m source range, 0.1 m FF grid, 0.25 m divergence limit).
 SCALED_LENGTHS: dict[str, float] = {"source_max_range": 120.0, "feature_voxel_size": 2.0,
                                     "divergence_max_translation": 5.0, "go_max_range": 80.0}
+# go_depth_bias "auto": the disparity fit at this voxel and above (street scale), the near pass below (BENCHMARKS.md,
+# "The stereo's depth bias, fitted": it lost on the real indoor pair, a fused multi-view RGB-D fragment)
+DEPTH_BIAS_AUTO_MIN_VOXEL = 0.15
 # Named scales: RegistrationConfig.preset(name) (README lists them)
 PRESETS: dict[str, float] = {"indoor": 0.05, "outdoor": 0.3}
 
@@ -130,14 +134,23 @@ class RegistrationConfig:
     icp_kernel: str = "tukey"  # beyond the paper: robust loss (none = plain least squares as in the paper)
     icp_kernel_factor: float = 0.4  # final kernel scale x voxel_size
     icp_anneal_stages: int = 3  # kernel scale shrinks from the ICP max distance to the final scale over these stages
-    # GO (the final global ICP, also LOGO's polish) runs a second pass on the source points near the source's viewpoint,
+    # the stereo's depth bias (far stereo reads too far on real KITTI, BENCHMARKS.md): "disparity" refits the refined
+    # pose against all of L^ with one more parameter, a range-proportional depth error (a disparity offset;
+    # depth_bias.py); "near": GO re-runs its ICP on the near points (below); "off": the rigid pose only;
+    # "auto": disparity at voxel_size >= DEPTH_BIAS_AUTO_MIN_VOXEL (outdoors), near below (read depth_bias_mode)
+    go_depth_bias: DepthBiasKind = "auto"
+    depth_bias_iterations: int = 15
+    depth_bias_min_observability: float = 0.02  # kappa's information left once the pose is free; less: rigid pose
+    depth_bias_max_error: float = 0.1  # a fitted error above this share of the farthest range is implausible: rigid
+    # "near": GO runs a second pass on the source points near the source's viewpoint,
     # where stereo depth (sigma_z ~ z^2) is still accurate: within the smallest of go_range_steps x go_max_range whose
     # matched points (>= go_min_points) leave no degree of freedom free (degeneracy_eig_ratio). Far stereo reads too
     # far on real KITTI (BENCHMARKS.md); None: 80 x voxel (24 m outdoors, 4 m indoors); 0 = off
     go_max_range: float | None = None
     go_range_steps: tuple[float, ...] = (0.5, 0.625, 0.75, 0.875, 1.0)
     # the near pass is kept only when the far points it leaves out read this much x voxel too far (or too near) along
-    # their rays: a range-dependent depth bias (real KITTI stereo), not zero-mean noise (the analytic simulator)
+    # their rays: a range-dependent depth bias (real KITTI stereo), not zero-mean noise (the analytic simulator);
+    # "disparity": the fit is kept only when it moves the 90th-percentile-range point this much x voxel
     go_min_bias_factor: float = 0.25
     go_min_points: int = 300  # fewer matched near points at a step -> the next step (none left: no near pass)
     fitness_distance_factor: float = 1.5  # reported fitness / inlier_rmse: inlier distance x voxel_size
@@ -185,6 +198,13 @@ class RegistrationConfig:
     def go_max_range_m(self) -> float:
         """GO's source range from the viewpoint (m); 0 = all points."""
         return self._length("go_max_range")
+
+    @property
+    def depth_bias_mode(self) -> str:
+        """go_depth_bias with "auto" resolved by scale: disparity, near or off."""
+        if self.go_depth_bias != "auto":
+            return self.go_depth_bias
+        return "disparity" if self.voxel_size >= DEPTH_BIAS_AUTO_MIN_VOXEL else "near"
 
     @property
     def feature_voxel_m(self) -> float:

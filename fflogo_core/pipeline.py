@@ -23,7 +23,7 @@ from .features import FeatureBackend, backend_kinds, make_backend
 from .features.base import Cloud, Features
 from .geometry import ArrayLike, to_o3d
 from .matching import mutual_topk
-from .refine import RefineResult, fitness_of, refine
+from .refine import RefineResult, fitness_of, refine, refine_depth_bias
 from .sampling import coarser, filter_source, sample_for
 from .verify import scoring_source, select_hypothesis
 
@@ -45,6 +45,9 @@ class RegistrationResult:
     refine_method: str = "none"  # logo, go, none, or a fallback chain such as logo->go
     patch_status: list[str] = field(default_factory=list)
     hypothesis: int = 0  # rank of the coarse hypothesis the refined pose came from (0 = T_c)
+    # the source's fitted depth bias kappa (1/m, 0 = none used): it read a point at range r at r (1 + kappa r), so
+    # transformation maps the corrected source (depth_bias.corrected) onto the target; kappa x f x b = disparity offset (px)
+    depth_bias: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready view."""
@@ -59,6 +62,7 @@ class RegistrationResult:
             "refine_method": self.refine_method,
             "patch_status": list(self.patch_status),
             "hypothesis": self.hypothesis,
+            "depth_bias": self.depth_bias,
             "timings": dict(self.timings),
         }
 
@@ -137,6 +141,7 @@ def register(
                                     cfg.fitness_distance_factor * cfg.voxel_size)
     refined, L_tilde = outcomes[best], couplings[best]
     timings["refine"] = time.perf_counter() - t
+    refined = _depth_bias_stage(K, L, refined, cfg, timings)
     result = _result(K, L, refined, coarse.transformation, n_corr, cfg, timings, t_all)
     result.num_inliers = coarse.num_inliers
     result.hypothesis = best
@@ -201,9 +206,19 @@ def refine_from(
     t = time.perf_counter()
     refined = refine(K, L, T_init, cfg, score_source=scoring_source(K, cfg) if _logo_selects(cfg) else None)
     timings["refine"] = time.perf_counter() - t
+    refined = _depth_bias_stage(K, L, refined, cfg, timings)
     result = _result(K, L, refined, T_init, 0, cfg, timings, t_all)
     result.num_coupled_target = len(L.points)
     return result
+
+
+def _depth_bias_stage(K: Cloud, L: Cloud, refined: RefineResult, cfg: RegistrationConfig,
+                      timings: dict[str, float]) -> RefineResult:
+    """refine_depth_bias against all of L^, timed as the depth_bias stage."""
+    t = time.perf_counter()
+    out = refine_depth_bias(K, L, refined, cfg)
+    timings["depth_bias"] = time.perf_counter() - t
+    return out
 
 
 def _result(
@@ -224,4 +239,5 @@ def _result(
         timings=timings,
         refine_method=refined.method,
         patch_status=[p.status for p in refined.patches],
+        depth_bias=refined.depth_bias,
     )

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
+from .depth_bias import fit_depth_bias
 from .features.base import Cloud
 from .fusion import fuse_local_transforms
 from .geometry import invert, knn_search, rotation_error_deg, to_o3d, transform_points
@@ -48,6 +49,7 @@ class RefineResult:
     transformation: np.ndarray
     method: str
     patches: list[PatchResult] = field(default_factory=list)
+    depth_bias: float = 0.0  # the fitted depth bias kappa (1/m; refine_depth_bias), 0 when none was used
 
 
 def icp_point_to_plane(
@@ -129,21 +131,43 @@ def _icp_args(config: "RegistrationConfig") -> dict:  # noqa: F821
 
 
 def refine_go(source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig") -> RefineResult:  # noqa: F821
-    """GO: one global point-to-plane ICP of all of K^ against L~ from T_init; then, with config.go_max_range, a second
-    ICP from its pose of the source's near points (go_near_points), kept when the far points it leaves out read too
-    far or too near along their rays (range_bias): a depth bias that grows with range, as real stereo has."""
+    """GO: one global point-to-plane ICP of all of K^ against L~ from T_init; with config.depth_bias_mode "near", a
+    second pass on the near points (go_near_pass). ("disparity" runs after refinement, on all of L^: refine_depth_bias.)"""
     tgt = to_o3d(target.points, target.normals)
     full = icp_point_to_plane(source.points, tgt, T_init, **_icp_args(config))
+    if config.depth_bias_mode == "near":
+        return RefineResult(go_near_pass(source, target, tgt, full, config), "go")
+    return RefineResult(full.transformation, "go")
+
+
+def refine_depth_bias(source: Cloud, target: Cloud, refined: RefineResult, config: "RegistrationConfig") -> RefineResult:  # noqa: F821
+    """The refined pose refitted with the source's range-proportional depth error (depth_bias.py) against all of the
+    target, when config.depth_bias_mode is "disparity" and refinement ran; else refined unchanged."""
+    if config.depth_bias_mode != "disparity" or config.refine == "none":
+        return refined
+    fit = fit_depth_bias(
+        source, target, refined.transformation, config.icp_max_distance_factor * config.voxel_size,
+        config.icp_kernel_factor * config.voxel_size, config.depth_bias_iterations, config.icp_anneal_stages,
+        config.depth_bias_min_observability, config.depth_bias_max_error, config.go_min_bias_factor * config.voxel_size)
+    if not fit.used:
+        return refined
+    return RefineResult(fit.transformation, refined.method + "+bias", refined.patches, fit.kappa)
+
+
+def go_near_pass(source: Cloud, target: Cloud, tgt: o3d.geometry.PointCloud, full: IcpResult,
+                 config: "RegistrationConfig") -> np.ndarray:  # noqa: F821
+    """With config.go_max_range, a second ICP from the full pass's pose of the source's near points (go_near_points),
+    kept when the far points it leaves out read too far or too near along their rays (range_bias); else the full pass."""
     near = go_near_points(source, target, full, config)
     if near is None:
-        return RefineResult(full.transformation, "go")
+        return full.transformation
     T = icp_point_to_plane(source.points[near], tgt, full.transformation, **_icp_args(config)).transformation
     bias = range_bias(source.points[~near], source.sensor(), target, T, config.icp_max_distance_factor * config.voxel_size)
     if abs(bias) < config.go_min_bias_factor * config.voxel_size:
         log.debug("GO near pass: far points' range bias %.3f m; keeping the full pass", bias)
-        return RefineResult(full.transformation, "go")
+        return full.transformation
     log.debug("GO near pass kept: far points' range bias %.3f m", bias)
-    return RefineResult(T, "go")
+    return T
 
 
 def range_bias(points: np.ndarray, viewpoint: np.ndarray, target: Cloud, T: np.ndarray, max_distance: float) -> float:

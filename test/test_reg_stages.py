@@ -219,7 +219,8 @@ def test_go_near_pass_keeps_go_on_the_near_points() -> None:
     biased = clean.copy()
     biased[far] += (clean[far] - view) / dist[far, None] * 0.02
     L = prepare(tgt, cfg)
-    on, off = RegistrationConfig(go_max_range=near, go_min_bias_factor=0.2), RegistrationConfig(go_max_range=0.0)
+    on = RegistrationConfig(go_depth_bias="near", go_max_range=near, go_min_bias_factor=0.2)
+    off = RegistrationConfig(go_depth_bias="off")
 
     def go(points: np.ndarray, config: RegistrationConfig) -> np.ndarray:
         return refine_go(prepare(points, cfg, viewpoint=view), L, np.eye(4), config).transformation

@@ -85,7 +85,7 @@ class OursRunner:
         t0 = time.perf_counter()
         res = register(source, target, cfg, source_viewpoint=source_viewpoint)
         keys = ("fitness", "inlier_rmse", "num_correspondences", "num_inliers", "num_coupled_target", "refine_method",
-                "hypothesis")
+                "hypothesis", "depth_bias")
         extra = {k: getattr(res, k) for k in keys if hasattr(res, k)}
         timings = {k: float(v) for k, v in (getattr(res, "timings", None) or {}).items()}
         out = MethodOutput(np.asarray(res.transformation, dtype=np.float64), timings, extra)
