@@ -17,11 +17,10 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from .features.base import Cloud
-from .geometry import transform_points
+from .geometry import KnnIndex, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +33,7 @@ class DepthBiasFit:
     kappa: float  # 0 when the fit was not used
     used: bool
     reason: str  # used, unobservable, implausible, small, few_matches
-    observability: float = 0.0  # kappa_observability at the start pose (0 when too few matches)
+    observability: float = 0.0  # kappa_observability at the start pose (0 when it was not reached)
 
 
 def corrected(points: np.ndarray, viewpoint: np.ndarray, kappa: float) -> np.ndarray:
@@ -63,33 +62,34 @@ def fit_depth_bias(
     """Fit the pose and kappa from T_init (Gauss-Newton, point-to-plane, Tukey weights whose scale shrinks from
     max_distance to kernel_scale); kept when kappa is observable (>= min_observability), plausible (|kappa| x the
     farthest range <= max_relative_error) and moves the 90th-percentile-range point by >= min_shift (m)."""
-    T = np.asarray(T_init, dtype=np.float64).copy()
+    T0 = np.asarray(T_init, dtype=np.float64)
+    T = T0.copy()
     view = source.sensor()
-    rays = source.points - view
-    r = np.linalg.norm(rays, axis=1)
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(target.points, dtype=np.float64)))
-    nns.knn_index()
+    r = np.linalg.norm(source.points - view, axis=1)
+    index = KnnIndex(target.points)
     scales = np.geomspace(max(max_distance, kernel_scale), kernel_scale, max(1, anneal_stages))
-    kappa, observability = 0.0, 1.0
+    kappa, observability = 0.0, 0.0
+
+    def rigid(reason: str) -> DepthBiasFit:
+        return DepthBiasFit(T0.copy(), 0.0, False, reason, observability)
+
     for it in range(max(1, iterations)):
         scale = scales[min(len(scales) - 1, it * len(scales) // max(1, iterations))]
-        p = view + rays / (1.0 + kappa * r)[:, None]
+        p = corrected(source.points, view, kappa)
         q = transform_points(T, p)
-        idx, d2 = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(q)), 1)
-        idx, dist = idx.numpy()[:, 0].astype(np.int64), np.sqrt(np.maximum(d2.numpy()[:, 0], 0.0))
+        idx, dist = (a[:, 0] for a in index.query(q, 1))
         ok = dist < max_distance
         if ok.sum() < min_matches:
-            return DepthBiasFit(np.asarray(T_init, dtype=np.float64).copy(), 0.0, False, "few_matches")
+            return rigid("few_matches")
         n, qo = target.normals[idx[ok]], q[ok]
         e = np.einsum("ij,ij->i", n, qo - target.points[idx[ok]])
         w = np.where(np.abs(e) < scale, (1.0 - (e / scale) ** 2) ** 2, 0.0)
-        dp = -rays[ok] * (r[ok] / (1.0 + kappa * r[ok]) ** 2)[:, None]  # d p / d kappa
+        dp = -(p[ok] - view) * (r[ok] / (1.0 + kappa * r[ok]))[:, None]  # d p / d kappa
         J = np.c_[np.cross(qo, n), n, np.einsum("ij,ij->i", n, dp @ T[:3, :3].T)]
         if it == 0:
             observability = kappa_observability(J, w)
             if observability < min_observability:
-                return DepthBiasFit(np.asarray(T_init, dtype=np.float64).copy(), 0.0, False, "unobservable",
-                                    observability)
+                return rigid("unobservable")
         H = (J * w[:, None]).T @ J + 1e-9 * np.eye(7)
         x = -np.linalg.solve(H, (J * w[:, None]).T @ e)
         D = np.eye(4)
@@ -97,13 +97,12 @@ def fit_depth_bias(
         D[:3, 3] = x[3:6]
         T = D @ T
         kappa += float(x[6])
-    far = float(r.max()) if len(r) else 0.0
+    far, r90 = float(r.max()), float(np.percentile(r, 90))  # ok.sum() >= min_matches above: r is not empty
     if abs(kappa) * far > max_relative_error:
         log.debug("depth bias %.5f /m implausible (%.0f %% at %.1f m); rigid pose kept", kappa, 100 * abs(kappa) * far, far)
-        return DepthBiasFit(np.asarray(T_init, dtype=np.float64).copy(), 0.0, False, "implausible", observability)
-    r90 = float(np.percentile(r, 90)) if len(r) else 0.0
+        return rigid("implausible")
     if abs(kappa) * r90**2 < min_shift:
         log.debug("depth bias %.5f /m moves the far points %.3f m (< %.3f); rigid pose kept", kappa, kappa * r90**2, min_shift)
-        return DepthBiasFit(np.asarray(T_init, dtype=np.float64).copy(), 0.0, False, "small", observability)
+        return rigid("small")
     log.debug("depth bias %.5f /m (observability %.3f): %.3f m at %.1f m", kappa, observability, kappa * r90**2, r90)
     return DepthBiasFit(T, kappa, True, "used", observability)

@@ -113,10 +113,21 @@ def random_rigid(rng: np.random.Generator, max_angle_deg: float = 180.0, max_tra
     return make_transform(random_rotation(rng, max_angle_deg), direction * rng.uniform(0.0, max_translation))
 
 
+class KnnIndex:
+    """An Open3D nearest-neighbour index over fixed data points, built once and queried many times."""
+
+    def __init__(self, data: np.ndarray) -> None:
+        self.size = len(data)
+        self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(data, dtype=np.float64)))
+        self._nns.knn_index()
+
+    def query(self, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Indices (int64) and distances of the k nearest data points of every query."""
+        k = max(1, min(k, self.size))
+        idx, d2 = self._nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
+        return idx.numpy().astype(np.int64), np.sqrt(np.maximum(d2.numpy(), 0.0))
+
+
 def knn_search(data: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (int64) and distances of the k nearest data points of every query (Open3D NNS)."""
-    k = max(1, min(k, len(data)))
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(data, dtype=np.float64)))
-    nns.knn_index()
-    idx, d2 = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
-    return idx.numpy().astype(np.int64), np.sqrt(np.maximum(d2.numpy(), 0.0))
+    """Indices (int64) and distances of the k nearest data points of every query (a one-off KnnIndex)."""
+    return KnnIndex(data).query(queries, k)

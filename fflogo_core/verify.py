@@ -13,7 +13,7 @@ import numpy as np
 import open3d as o3d
 
 from .features.base import Cloud
-from .geometry import to_o3d, transform_points
+from .geometry import KnnIndex, to_o3d, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -58,11 +58,9 @@ def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray]
         raise ValueError("hypothesis selection needs at least one candidate")
     if len(target.points) == 0 or len(source.points) == 0:
         return 0, [0.0] * len(candidates)
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(target.points, dtype=np.float64)))
-    nns.knn_index()  # one tree for every candidate (evaluate_registration would rebuild it per call)
+    index = KnnIndex(target.points)  # one tree for every candidate (evaluate_registration would rebuild it per call)
     scores = []
     for T in candidates:
-        moved = np.ascontiguousarray(transform_points(T, source.points), dtype=np.float64)
-        d2 = nns.knn_search(o3d.core.Tensor(moved), 1)[1].numpy()[:, 0]
-        scores.append(float((d2 < distance * distance).mean()))  # strict, as evaluate_registration's radius search
+        dist = index.query(transform_points(T, source.points), 1)[1][:, 0]
+        scores.append(float((dist < distance).mean()))  # strict, as evaluate_registration's radius search
     return int(np.argmax(scores)), scores
