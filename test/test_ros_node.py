@@ -192,10 +192,11 @@ def test_header_stamps_checked(running: tuple[node_mod.LocalizerNode, Probe]) ->
     now = int(time.time())
     for msg in (_stamped(999, 500_000_000), _stamped(1000), _stamped(0), _stamped(-5), _stamped(7, 4_000_000_000),
                 _stamped(now + 3600)):
+        # one at a time: the input is keep-last depth 1, so a loaded machine could overwrite a cloud sent 50 ms after
+        # the previous one before the executor takes it
+        malformed = int(probe.diag["frames_malformed"])
         probe.cloud_pub.publish(msg)
-        time.sleep(0.05)
-    assert wait(lambda: all(f"{k}=" in probe.diag.get("malformed_categories", "")
-                            for k in ("out_of_order", "bad_stamp", "future_stamp"))), probe.diag
+        assert counted("frames_malformed", malformed + 1), probe.diag
     cats = dict(kv.split("=") for kv in probe.diag["malformed_categories"].split(","))
     assert int(cats["out_of_order"]) >= 2 and int(cats["bad_stamp"]) >= 3, cats
     assert int(probe.diag["frames_processed"]) == processed + 1
