@@ -102,3 +102,46 @@ def test_disparity_range_follows_the_minimum_range():
     assert auto.disparities == 96  # f b / 0.5 m = 80.6 px, rounded up to a multiple of 16
     assert replace(auto, min_range=0.25).disparities == 176
     assert replace(auto, matcher=MatcherConfig(num_disparities=32)).disparities == 32
+
+
+def test_right_view_warp_shifts_by_the_disparity_and_leaves_disocclusions_open():
+    """A plane at 2 m (5 px) behind a strip at 1 m (10 px): the right view is the left one shifted by each
+    surface's disparity, the nearer strip wins where both land, the 5 px it uncovers and the right border stay NaN."""
+    from fflogo_core.sim.matcher import warp_to_right
+
+    H, W, f, b = 4, 60, 100.0, 0.1
+    gray = np.tile(np.arange(W, dtype=np.float32) * 0.01, (H, 1))
+    z = np.full((H, W), 2.0)
+    tri = np.zeros((H, W), dtype=np.int64)
+    z[:, 20:30], tri[:, 20:30] = 1.0, 1
+    out = warp_to_right(gray, z, tri, f, b)
+    np.testing.assert_allclose(out[:, :10], gray[:, 5:15], atol=1e-6)  # background, 5 px
+    np.testing.assert_allclose(out[:, 10:20], gray[:, 20:30], atol=1e-6)  # the strip, 10 px, over the background
+    assert np.isnan(out[:, 20:25]).all()  # behind the strip from the left camera: disoccluded
+    np.testing.assert_allclose(out[:, 25:W - 5], gray[:, 30:W], atol=1e-6)
+    assert np.isnan(out[:, W - 5:]).all()  # beyond the left image's right edge
+
+
+def test_right_view_warped_matches_the_ray_cast_one():
+    """On a benchmark room the warped right image equals the fully ray-cast one up to resampling, and SGBM finds
+    the same disparities on both."""
+    from fflogo_core.geometry import make_transform
+    from fflogo_core.sim.matcher import render, render_right, sgbm
+    from fflogo_core.sim.robot import CAMERA_EXTRINSIC
+
+    scene = generate_scene(1_000_001)
+    xy = scene.free_space(np.random.default_rng(0), 1, clearance=1.0)[0]
+    T = make_transform(np.eye(3), (xy[0], xy[1], 0.0)) @ CAMERA_EXTRINSIC
+    cfg = stereo_preset("zed-vga", width=224, height=168)
+    gray_l, _, z, tri = render(scene, T, cfg, colour=False)
+    T_r = T.copy()
+    T_r[:3, 3] += T[:3, 0] * cfg.baseline
+    cast = render_right(scene, T_r, replace(cfg, matcher=replace(cfg.matcher, right_view="cast")), gray_l, z, tri)
+    warped = render_right(scene, T_r, cfg, gray_l, z, tri)
+    assert np.isfinite(warped).all()
+    assert np.mean(np.abs(warped - cast) < 0.02) > 0.95
+    to8 = lambda g: np.clip(np.rint(g / np.median(gray_l) * 0.45 * 255), 0, 255).astype(np.uint8)  # noqa: E731
+    d_cast, d_warp = (sgbm(to8(gray_l), to8(g), cfg.matcher, cfg.disparities) for g in (cast, warped))
+    both = np.isfinite(d_cast) & np.isfinite(d_warp)
+    assert abs(np.isfinite(d_warp).mean() - np.isfinite(d_cast).mean()) < 0.03
+    assert np.median(np.abs(d_cast - d_warp)[both]) < 0.05 and np.mean(np.abs(d_cast - d_warp)[both] < 0.5) > 0.9

@@ -26,10 +26,13 @@ def _unit_rays(width: int, height: int, hfov_deg: float) -> tuple[np.ndarray, np
     return (rays / norm[:, None]).astype(np.float32), norm.astype(np.float32)
 
 
-def render(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, colour: bool = True
-           ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
-    """Radiance of one camera: gray (H,W), rgb (H,W,3) or None, the noise-free optical depth z (H,W, inf on miss)."""
+def _cast(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, pixels: np.ndarray | None = None
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ray cast of the camera's pixels (all, or the flat indices given): triangle id (-1 on a miss), hit points,
+    triangle normals, ray directions (map frame, float32) and the optical depth z (inf on a miss)."""
     unit, norm = _unit_rays(cfg.width, cfg.height, cfg.hfov_deg)
+    if pixels is not None:
+        unit, norm = unit[pixels], norm[pixels]
     rays = np.empty((len(unit), 6), dtype=np.float32)
     rays[:, :3] = T_map_camera[:3, 3]
     np.matmul(unit, T_map_camera[:3, :3].T.astype(np.float32), out=rays[:, 3:])
@@ -39,11 +42,72 @@ def render(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, colour: bo
     tri[~np.isfinite(t)] = -1
     dirs = rays[:, 3:]
     hits = rays[:, :3] + dirs * np.where(tri >= 0, t, 0.0)[:, None]
-    z = t / norm
-    gray, rgb = shade(scene, tri, hits, ans["primitive_normals"].numpy(), dirs, z, cfg.focal, cfg.matcher.texture,
-                      colour)
+    return tri, hits, ans["primitive_normals"].numpy(), dirs, t / norm
+
+
+def render(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, colour: bool = True
+           ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+    """Radiance of one camera: gray (H,W), rgb (H,W,3) or None, the noise-free optical depth z (H,W, inf on miss)
+    and the triangle each pixel sees (H,W, -1 on a miss)."""
+    tri, hits, normals, dirs, z = _cast(scene, T_map_camera, cfg)
+    gray, rgb = shade(scene, tri, hits, normals, dirs, z, cfg.focal, cfg.matcher.texture, colour)
     H, W = cfg.height, cfg.width
-    return gray.reshape(H, W), None if rgb is None else rgb.reshape(H, W, 3), z.astype(np.float64).reshape(H, W)
+    return (gray.reshape(H, W), None if rgb is None else rgb.reshape(H, W, 3), z.astype(np.float64).reshape(H, W),
+            tri.reshape(H, W))
+
+
+def warp_to_right(gray: np.ndarray, z: np.ndarray, tri: np.ndarray, focal: float, baseline: float,
+                  max_step: float = 0.5) -> np.ndarray:
+    """The right camera's radiance (H,W) from the left view's, NaN where the left view does not show what it sees.
+
+    A rectified right pixel u sees the left pixel u + f b / z on its row. Each pair of neighbouring left pixels on
+    one surface (same triangle, or disparities within max_step px, both hit or both missed) spans a stretch of the
+    right row; the right pixel centres inside it get the radiance interpolated along it, and where stretches
+    overlap the nearer one (larger disparity) wins. Disoccluded pixels, the band at the right border and stretches
+    longer than 1 + 2 max_step px are left NaN, for the caller to ray cast. Surfaces are Lambertian here, so the
+    radiance of a point is the same from both cameras."""
+    H, W = gray.shape
+    d = np.where(np.isfinite(z), focal * baseline / np.where(np.isfinite(z), z, 1.0), 0.0).astype(np.float32)
+    u_r = np.arange(W, dtype=np.float32)[None, :] - d
+    a, b = u_r[:, :-1], u_r[:, 1:]
+    ta, tb = tri[:, :-1], tri[:, 1:]
+    same = (ta == tb) | ((np.abs(d[:, 1:] - d[:, :-1]) <= max_step) & ((ta >= 0) == (tb >= 0)))
+    ok = same & (b > a) & (b - a <= 1.0 + 2.0 * max_step)
+    rows, cols = np.nonzero(ok)
+    a, b = a[rows, cols], b[rows, cols]
+    first = np.ceil(a)
+    count = (np.floor(b) - first + 1).astype(np.int64)  # right pixel centres k with a <= k <= b: 0 to 3
+    seg = np.repeat(np.arange(len(rows)), count)
+    k = first[seg] + (np.arange(len(seg)) - np.repeat(np.cumsum(count) - count, count))
+    inside = (k >= 0) & (k <= W - 1)
+    seg, k = seg[inside], k[inside]
+    r, c = rows[seg], cols[seg]
+    t = (k - a[seg]) / (b[seg] - a[seg])
+    value = gray[r, c] * (1.0 - t) + gray[r, c + 1] * t
+    disp = (d[r, c] * (1.0 - t) + d[r, c + 1] * t).astype(np.float32)
+    flat = r * W + k.astype(np.int64)
+    nearest = np.full(H * W, -1.0, dtype=np.float32)
+    np.maximum.at(nearest, flat, disp)  # a z-buffer in disparity: the nearest stretch over each pixel wins
+    win = disp >= nearest[flat]
+    out = np.full(H * W, np.nan, dtype=np.float32)
+    out[flat[win]] = value[win]
+    return out.reshape(H, W)
+
+
+def render_right(scene: Scene, T_right: np.ndarray, cfg: StereoConfig, gray_l: np.ndarray, z_l: np.ndarray,
+                 tri_l: np.ndarray) -> np.ndarray:
+    """The right view: warped from the left one (warp_to_right), only the pixels it leaves open ray cast and shaded;
+    every pixel cast when cfg.matcher.right_view is 'cast'."""
+    if cfg.matcher.right_view == "cast":
+        return render(scene, T_right, cfg, colour=False)[0]
+    gray = warp_to_right(gray_l, z_l, tri_l, cfg.focal, cfg.baseline)
+    flat = gray.reshape(-1)
+    todo = np.flatnonzero(np.isnan(flat))
+    if len(todo):
+        tri, hits, normals, dirs, z = _cast(scene, T_right, cfg, todo)
+        flat[todo] = shade(scene, tri, hits, normals, dirs, z, cfg.focal, cfg.matcher.texture, False)[0]
+    log.debug("right view: %d of %d pixels ray cast", len(todo), flat.size)
+    return gray
 
 
 def sgbm(left: np.ndarray, right: np.ndarray, m: MatcherConfig, disparities: int) -> np.ndarray:
@@ -72,11 +136,11 @@ def capture_matcher(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, r
                     timings: dict[str, float] | None = None) -> StereoFrame:
     """One stereo frame of the matcher model: render both views, add sensor noise, SGBM, disparity -> points."""
     t0 = time.perf_counter()
-    gray_l, rgb_l, z_true = render(scene, T_map_camera, cfg, colour=cfg.rgb)
+    gray_l, rgb_l, z_true, tri_l = render(scene, T_map_camera, cfg, colour=cfg.rgb)
     t1 = time.perf_counter()
     T_right = T_map_camera.copy()
     T_right[:3, 3] = T_map_camera[:3, 3] + T_map_camera[:3, 0] * cfg.baseline
-    gray_r, _, _ = render(scene, T_right, cfg, colour=False)
+    gray_r = render_right(scene, T_right, cfg, gray_l, z_true, tri_l)
     t2 = time.perf_counter()
     tex = cfg.matcher.texture
     gain = exposure_gain(gray_l, tex)

@@ -27,6 +27,9 @@ class MatcherConfig:
     disp12_max_diff: int = 1
     pre_filter_cap: int = 63
     mode: Literal["sgbm", "sgbm_3way", "hh"] = "sgbm_3way"
+    # the right image: warped from the left one, ray casting only what the left view cannot show ('warp'), or every
+    # pixel ray cast and shaded ('cast': twice the render cost, the same image up to resampling)
+    right_view: Literal["warp", "cast"] = "warp"
     # drop matches where the left image's mean |horizontal gradient| over the block is below this many gray levels
     # (the texture-confidence filter of camera SDKs; 0 keeps everything SGBM returns)
     texture_threshold: float = 1.6

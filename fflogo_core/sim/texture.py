@@ -11,7 +11,6 @@ from .scenes import Scene
 
 _SIZE = 1024  # cells per side of the wrapped texture table
 _OCTAVES = 9  # value-noise octaves with lattice spacings of 2, 4, ... 512 cells
-_AXES = np.array([[1, 2], [0, 2], [0, 1]])  # world axes spanning a surface whose normal is mostly along x, y or z
 
 
 @dataclass
@@ -79,22 +78,41 @@ def _lookup(table: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return cv2.remap(table, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1)[:n]
 
 
-def albedo_texture(look: np.ndarray, textureless: np.ndarray, hits: np.ndarray, footprint: np.ndarray,
-                   cfg: TextureConfig) -> np.ndarray:
-    """Multiplicative texture of each hit: 1 + contrast x fractal noise with the octaves its pixel cannot resolve cut."""
+def _surface_table(scene: Scene, cfg: TextureConfig) -> np.ndarray:
+    """(T,4) float32 per triangle: texture cell size (m), texture contrast, base gray, dominant normal axis."""
+    look = scene.look
     lo, hi = np.log(cfg.scale[0]), np.log(cfg.scale[1])
-    cell = (cfg.cell * np.exp(lo + (hi - lo) * look[:, 1])).astype(np.float32)
-    uv = np.take_along_axis(hits, _AXES[look[:, 4].astype(np.int64)], axis=1)
-    cells = uv / cell[:, None] + look[:, 2:4]
-    level = np.clip(np.ceil(np.log2(np.fmax(footprint / cell, 1e-6))), 0, _OCTAVES - 1).astype(np.int64)
+    cell = cfg.cell * np.exp(lo + (hi - lo) * look[:, 1])
+    contrast = np.where(scene.textureless, cfg.textureless_contrast,
+                        cfg.contrast[0] + (cfg.contrast[1] - cfg.contrast[0]) * look[:, 0])
+    return np.column_stack([cell, contrast, look[:, 5], look[:, 4]]).astype(np.float32)
+
+
+def albedo_texture(look: np.ndarray, surface: np.ndarray, hits: np.ndarray, footprint: np.ndarray,
+                   cfg: TextureConfig) -> np.ndarray:
+    """Multiplicative texture of each hit: 1 + contrast x fractal noise with the octaves its pixel cannot resolve cut
+    (look: the hits' rows of scene.look, surface: of _surface_table)."""
+    cell, axis = surface[:, 0], surface[:, 3]
+    # texture coordinates: the two world axes across the dominant normal axis (x: y, z; y: x, z; z: x, y)
+    u = np.where(axis == 0, hits[:, 1], hits[:, 0])
+    v = np.where(axis == 2, hits[:, 1], hits[:, 2])
+    cells = np.empty((len(look), 2), dtype=np.float32)
+    np.divide(u, cell, out=cells[:, 0])
+    np.divide(v, cell, out=cells[:, 1])
+    cells += look[:, 2:4]
+    level = np.clip(np.ceil(np.log2(np.fmax(footprint / cell, np.float32(1e-6)))), 0, _OCTAVES - 1).astype(np.int8)
     levels = texture_levels(cfg.roughness)
     noise = np.empty(len(look), dtype=np.float32)
-    for j in np.flatnonzero(np.bincount(level, minlength=_OCTAVES)):
-        idx = np.flatnonzero(level == j)
-        noise[idx] = _lookup(levels[j], cells[idx])
-    contrast = cfg.contrast[0] + (cfg.contrast[1] - cfg.contrast[0]) * look[:, 0]
-    contrast = np.where(textureless, cfg.textureless_contrast, contrast)
-    return np.fmax(1.0 + contrast * noise, 0.05)
+    counts = np.bincount(level, minlength=_OCTAVES)
+    if counts.max() == len(level):  # one level for every hit: no subsetting
+        noise[:] = _lookup(levels[int(level[0])], cells)
+    else:
+        order = np.argsort(level, kind="stable")
+        bounds = np.r_[0, np.cumsum(counts)]
+        for j in np.flatnonzero(counts):
+            idx = order[bounds[j]: bounds[j + 1]]
+            noise[idx] = _lookup(levels[j], cells[idx])
+    return np.fmax(1.0 + surface[:, 1] * noise, np.float32(0.05))
 
 
 def shade(scene: Scene, tri: np.ndarray, hits: np.ndarray, normals: np.ndarray, dirs: np.ndarray, depth: np.ndarray,
@@ -109,13 +127,14 @@ def shade(scene: Scene, tri: np.ndarray, hits: np.ndarray, normals: np.ndarray, 
             return gray, rgb
         tri, hits, normals, dirs, depth = tri[idx], hits[idx], normals[idx], dirs[idx], depth[idx]
     look = scene.look[tri]
+    surface = _surface_table(scene, cfg)[tri]
     nd = np.einsum("ij,ij->i", normals, dirs)
     sun = np.asarray(cfg.sun, dtype=np.float32) / np.float32(np.linalg.norm(cfg.sun))
     lambert = np.clip(np.copysign(normals @ sun, -nd), 0.0, 1.0)  # the normal turned to face the camera
-    footprint = depth / np.float32(focal) / np.fmax(np.abs(nd), np.float32(cfg.grazing))
+    footprint = depth.astype(np.float32) / np.float32(focal) / np.fmax(np.abs(nd), np.float32(cfg.grazing))
     shading = (np.float32(cfg.ambient) + np.float32(1.0 - cfg.ambient) * lambert) * albedo_texture(
-        look, scene.textureless[tri], hits, footprint, cfg)
-    out = np.fmin(look[:, 5] * shading, 1.0)
+        look, surface, hits, footprint, cfg)
+    out = np.fmin(surface[:, 2] * shading, 1.0)
     if hit.all():
         gray = out
     else:

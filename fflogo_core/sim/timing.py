@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
+
 import numpy as np
 
 from ..geometry import make_transform
@@ -15,6 +17,8 @@ STAGES = ("render_left", "render_right", "match")  # the matcher's stages (ms in
 CAMERAS: dict[str, StereoConfig] = {
     "analytic 640x480": StereoConfig(model="analytic", width=640, height=480),
     "matcher 640x480 (zed-vga optics)": stereo_preset("zed-vga", width=640, height=480),
+    "matcher 640x480, right view ray cast": stereo_preset("zed-vga", width=640, height=480, matcher=replace(
+        stereo_preset("zed-vga").matcher, right_view="cast")),
     "matcher zed-vga 672x376": stereo_preset("zed-vga"),
     "matcher zed-hd720 1280x720": stereo_preset("zed-hd720"),
 }
