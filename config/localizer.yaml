@@ -145,7 +145,7 @@ fflogo_localizer:
       fpfh_radius_factor: 5.0  # RegistrationConfig.fpfh_radius_factor (see its comment in fflogo_core)
       fpfh_max_nn: 100  # RegistrationConfig.fpfh_max_nn (see its comment in fflogo_core)
       num_correspondences: 3000  # FF correspondences budget
-      max_match_points: 5000  # RegistrationConfig.max_match_points (see its comment in fflogo_core)
+      max_match_points: 50000  # RegistrationConfig.max_match_points (see its comment in fflogo_core)
       mutual_topk: 0  # RegistrationConfig.mutual_topk (see its comment in fflogo_core) (0 = None)
       min_mutual_matches: 30  # RegistrationConfig.min_mutual_matches (see its comment in fflogo_core)
       coarse_method: "multi"  # coarse pose: 'multi' (verified hypotheses), 'ransac' or 'lgr' (one T_c)

@@ -90,7 +90,9 @@ class RegistrationConfig:
     fpfh_max_nn: int = 100
     fpfh_extra_radius_factors: tuple[float, ...] = ()  # beyond the paper: multi-scale FPFH, one block per radius
     num_correspondences: int = 3000  # paper: 250-5000 (mutual top-k schedule); 3000 chosen on real KITTI (BENCHMARKS)
-    max_match_points: int = 5000  # beyond the paper: match at most this many (seeded random) points per cloud
+    # beyond the paper: match at most this many (seeded random) points per cloud, 0 = all. It only bounds the cost on
+    # huge clouds: a random 5000 of a LiDAR target's 9-17k FF-grid points lost KITTI-SL 5 pairs (BENCHMARKS.md)
+    max_match_points: int = 50_000
     mutual_topk: int | None = None  # None: the paper's schedule for num_correspondences
     min_mutual_matches: int = 30  # fewer mutual matches -> top up with one-sided best matches
     coarse_method: CoarseKind = "multi"  # ransac: one T_c (the paper's estimator left open); multi: verified hypotheses

@@ -9,6 +9,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 _CHUNK = 2048  # rows of the correlation matrix computed at once (bounds memory on large clouds)
+_CHUNK_ELEMENTS = 1 << 25  # ... and at most this many scores in one chunk (128 MB of float32), however wide
 
 
 @dataclass
@@ -43,8 +44,9 @@ def _topk_rows(a: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.nda
     idx = np.empty((len(a), k), dtype=np.int64)
     val = np.empty((len(a), k), dtype=np.float64)
     a32, bt = a.astype(np.float32), np.ascontiguousarray(b.T, dtype=np.float32)
-    for start in range(0, len(a), _CHUNK):
-        sims = a32[start : start + _CHUNK] @ bt  # cosine; s is monotone in it
+    rows = int(np.clip(_CHUNK_ELEMENTS // max(len(b), 1), 64, _CHUNK))
+    for start in range(0, len(a), rows):
+        sims = a32[start : start + rows] @ bt  # cosine; s is monotone in it
         if k == 1:
             part = np.argmax(sims, axis=1)[:, None]
         elif k < sims.shape[1]:
@@ -53,8 +55,8 @@ def _topk_rows(a: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.nda
             part = np.argsort(-sims, axis=1)
         ps = np.take_along_axis(sims, part, axis=1)
         order = np.argsort(-ps, axis=1, kind="stable")
-        idx[start : start + _CHUNK] = np.take_along_axis(part, order, axis=1)
-        val[start : start + _CHUNK] = np.take_along_axis(ps, order, axis=1)
+        idx[start : start + rows] = np.take_along_axis(part, order, axis=1)
+        val[start : start + rows] = np.take_along_axis(ps, order, axis=1)
     return idx, np.exp(-np.maximum(2.0 - 2.0 * val, 0.0))
 
 

@@ -60,6 +60,19 @@ def test_gaussian_correlation_and_mutual_topk() -> None:
     assert [mutual_topk_for(n) for n in (250, 500, 1000, 2500, 5000)] == [1, 1, 1, 2, 3]
 
 
+def test_mutual_topk_is_the_same_in_narrow_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A wide target is scored in fewer rows at a time (memory bound); the matches do not change."""
+    import fflogo_core.matching as matching
+
+    rng = np.random.default_rng(2)
+    src, tgt = rng.random((300, 16)), rng.random((900, 16))
+    whole = mutual_topk(src, tgt, k=2, max_correspondences=400)
+    monkeypatch.setattr(matching, "_CHUNK_ELEMENTS", 64 * 900)  # 64 rows per chunk
+    chunked = mutual_topk(src, tgt, k=2, max_correspondences=400)
+    assert len(whole) > 50
+    assert np.array_equal(whole.source_idx, chunked.source_idx) and np.array_equal(whole.target_idx, chunked.target_idx)
+
+
 def test_fps_starts_at_centroid_and_spreads() -> None:
     """First key point is the point nearest the centroid; the rest are farther apart than random picks."""
     rng = np.random.default_rng(2)
