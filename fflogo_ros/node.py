@@ -24,6 +24,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidTopicNameException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.service import Service
 from rclpy.timer import Timer
@@ -606,6 +607,11 @@ def run(make_node: Any, argv: list[str] | None = None, activate: Any = None) -> 
         code = EXIT_PARAMS
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # a Ctrl-C that shuts the context down while the executor builds its wait set surfaces as an RCLError
+        # ("the given context is not valid") instead of ExternalShutdownException: a clean stop all the same
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.close()

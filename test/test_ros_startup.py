@@ -90,3 +90,38 @@ def test_other_nodes_in_the_params_file_are_fine(tmp_path: Path, map_path: Path)
     path.write_text(f"amcl:\n  ros__parameters:\n    frame_voxle: 1\n{NODE_NAME}:\n  ros__parameters:\n"
                     f"    map_path: {tmp_path / 'none.pcd'}\n")
     assert node_mod.main(["localizer", "--ros-args", "--params-file", str(path)]) == node_mod.EXIT_MAP
+
+
+class _Plain(node_mod.Node):
+    """A node with the close() run() calls, and nothing else."""
+
+    def __init__(self) -> None:
+        """A bare node."""
+        super().__init__("fflogo_run_probe")
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class _ShutdownRace:
+    """An executor whose spin() meets a context shut down under it (the Ctrl-C race), or an RCLError without one."""
+
+    shut_down = True
+
+    def add_node(self, node: node_mod.Node) -> None:
+        """Accept the node."""
+
+    def spin(self) -> None:
+        """Shut the context down (when shut_down) and fail as rclpy's wait set does then."""
+        if self.shut_down:
+            node_mod.rclpy.shutdown()
+        raise node_mod._rclpy.RCLError("failed to initialize wait set: the given context is not valid")
+
+
+def test_ctrl_c_while_the_executor_builds_its_wait_set_is_a_clean_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The RCLError of a context shut down by Ctrl-C mid-spin exits 0; the same error with the context alive is raised."""
+    monkeypatch.setattr(node_mod, "SingleThreadedExecutor", _ShutdownRace)
+    assert node_mod.run(_Plain, ["localizer"]) == node_mod.EXIT_OK
+    monkeypatch.setattr(_ShutdownRace, "shut_down", False)
+    with pytest.raises(node_mod._rclpy.RCLError):
+        node_mod.run(_Plain, ["localizer"])
