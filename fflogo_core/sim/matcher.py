@@ -62,7 +62,7 @@ def warp_to_right(gray: np.ndarray, z: np.ndarray, tri: np.ndarray, focal: float
 
     A rectified right pixel u sees the left pixel u + f b / z on its row. Each pair of neighbouring left pixels on
     one surface (same triangle, or disparities within max_step px, both hit or both missed) spans a stretch of the
-    right row; the right pixel centres inside it get the radiance interpolated along it, and where stretches
+    right row; the right pixel centres on it get the radiance interpolated along it, and where stretches
     overlap the nearer one (larger disparity) wins. Disoccluded pixels, the band at the right border and stretches
     longer than 1 + 2 max_step px are left NaN, for the caller to ray cast. Surfaces are Lambertian here, so the
     radiance of a point is the same from both cameras."""

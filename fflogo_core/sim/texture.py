@@ -79,30 +79,30 @@ def _lookup(table: np.ndarray, cells: np.ndarray) -> np.ndarray:
 
 
 def _surface_table(scene: Scene, cfg: TextureConfig) -> np.ndarray:
-    """(T,4) float32 per triangle: texture cell size (m), texture contrast, base gray, dominant normal axis."""
+    """(T,6) float32 per triangle: texture cell size (m), texture contrast, base gray, dominant normal axis, lattice
+    offsets (cells)."""
     look = scene.look
     lo, hi = np.log(cfg.scale[0]), np.log(cfg.scale[1])
     cell = cfg.cell * np.exp(lo + (hi - lo) * look[:, 1])
     contrast = np.where(scene.textureless, cfg.textureless_contrast,
                         cfg.contrast[0] + (cfg.contrast[1] - cfg.contrast[0]) * look[:, 0])
-    return np.column_stack([cell, contrast, look[:, 5], look[:, 4]]).astype(np.float32)
+    return np.column_stack([cell, contrast, look[:, 5], look[:, 4], look[:, 2:4]]).astype(np.float32)
 
 
-def albedo_texture(look: np.ndarray, surface: np.ndarray, hits: np.ndarray, footprint: np.ndarray,
-                   cfg: TextureConfig) -> np.ndarray:
+def albedo_texture(surface: np.ndarray, hits: np.ndarray, footprint: np.ndarray, cfg: TextureConfig) -> np.ndarray:
     """Multiplicative texture of each hit: 1 + contrast x fractal noise with the octaves its pixel cannot resolve cut
-    (look: the hits' rows of scene.look, surface: of _surface_table)."""
+    (surface: the hits' rows of _surface_table)."""
     cell, axis = surface[:, 0], surface[:, 3]
     # texture coordinates: the two world axes across the dominant normal axis (x: y, z; y: x, z; z: x, y)
     u = np.where(axis == 0, hits[:, 1], hits[:, 0])
     v = np.where(axis == 2, hits[:, 1], hits[:, 2])
-    cells = np.empty((len(look), 2), dtype=np.float32)
+    cells = np.empty((len(hits), 2), dtype=np.float32)
     np.divide(u, cell, out=cells[:, 0])
     np.divide(v, cell, out=cells[:, 1])
-    cells += look[:, 2:4]
+    cells += surface[:, 4:6]
     level = np.clip(np.ceil(np.log2(np.fmax(footprint / cell, np.float32(1e-6)))), 0, _OCTAVES - 1).astype(np.int8)
     levels = texture_levels(cfg.roughness)
-    noise = np.empty(len(look), dtype=np.float32)
+    noise = np.empty(len(hits), dtype=np.float32)
     counts = np.bincount(level, minlength=_OCTAVES)
     if counts.max() == len(level):  # one level for every hit: no subsetting
         noise[:] = _lookup(levels[int(level[0])], cells)
@@ -126,14 +126,13 @@ def shade(scene: Scene, tri: np.ndarray, hits: np.ndarray, normals: np.ndarray, 
         if len(idx) == 0:
             return gray, rgb
         tri, hits, normals, dirs, depth = tri[idx], hits[idx], normals[idx], dirs[idx], depth[idx]
-    look = scene.look[tri]
     surface = _surface_table(scene, cfg)[tri]
     nd = np.einsum("ij,ij->i", normals, dirs)
     sun = np.asarray(cfg.sun, dtype=np.float32) / np.float32(np.linalg.norm(cfg.sun))
     lambert = np.clip(np.copysign(normals @ sun, -nd), 0.0, 1.0)  # the normal turned to face the camera
     footprint = depth.astype(np.float32) / np.float32(focal) / np.fmax(np.abs(nd), np.float32(cfg.grazing))
     shading = (np.float32(cfg.ambient) + np.float32(1.0 - cfg.ambient) * lambert) * albedo_texture(
-        look, surface, hits, footprint, cfg)
+        surface, hits, footprint, cfg)
     out = np.fmin(surface[:, 2] * shading, 1.0)
     if hit.all():
         gray = out
