@@ -187,6 +187,7 @@ fflogo_localizer:
       depth_bias_iterations: 15  # RegistrationConfig.depth_bias_iterations (see its comment in fflogo_core)
       depth_bias_min_observability: 0.02  # RegistrationConfig.depth_bias_min_observability (see its comment in fflogo_core)
       depth_bias_max_error: 0.1  # RegistrationConfig.depth_bias_max_error (see its comment in fflogo_core)
+      depth_bias_noise_range: 0.0  # RegistrationConfig.depth_bias_noise_range (see its comment in fflogo_core) (0.0 = None)
       go_max_range: 0.0  # RegistrationConfig.go_max_range (see its comment in fflogo_core) (0.0 = None)
       go_min_bias_factor: 0.25  # RegistrationConfig.go_min_bias_factor (see its comment in fflogo_core)
       go_min_points: 300  # RegistrationConfig.go_min_points (see its comment in fflogo_core)

@@ -29,7 +29,8 @@ def mutual_topk_for(num_correspondences: int) -> int:
 # Lengths that follow voxel_size unless set explicitly: value = factor x voxel_size (the factors reproduce the
 # indoor defaults at the paper's 0.05 m voxel: 6 m source range, 0.1 m FF grid, 0.25 m divergence limit).
 SCALED_LENGTHS: dict[str, float] = {"source_max_range": 120.0, "feature_voxel_size": 2.0,
-                                    "divergence_max_translation": 5.0, "go_max_range": 80.0}
+                                    "divergence_max_translation": 5.0, "go_max_range": 80.0,
+                                    "depth_bias_noise_range": 40.0}
 # go_depth_bias "auto": the disparity fit at this voxel and above (street scale), the near pass below (BENCHMARKS.md,
 # "The stereo's depth bias, fitted": it lost on the real indoor pair, a fused multi-view RGB-D fragment)
 DEPTH_BIAS_AUTO_MIN_VOXEL = 0.15
@@ -144,6 +145,9 @@ class RegistrationConfig:
     depth_bias_iterations: int = 15
     depth_bias_min_observability: float = 0.02  # kappa's information left once the pose is free; less: rigid pose
     depth_bias_max_error: float = 0.1  # a fitted error above this share of the farthest range is implausible: rigid
+    # the fit weights each residual by the inverse of its expected variance: stereo depth noise grows ~ r^2 and is
+    # one voxel at this range, seen along the target normal (depth_bias.range_noise_weight); None: 40 x voxel; 0 = off
+    depth_bias_noise_range: float | None = None
     # "near": GO runs a second pass on the source points near the source's viewpoint,
     # where stereo depth (sigma_z ~ z^2) is still accurate: within the smallest of go_range_steps x go_max_range whose
     # matched points (>= go_min_points) leave no degree of freedom free (degeneracy_eig_ratio). Far stereo reads too
@@ -200,6 +204,11 @@ class RegistrationConfig:
     def go_max_range_m(self) -> float:
         """GO's source range from the viewpoint (m); 0 = all points."""
         return self._length("go_max_range")
+
+    @property
+    def depth_bias_noise_range_m(self) -> float:
+        """Range (m) at which the disparity fit's stereo depth noise is one voxel; 0 = unweighted."""
+        return self._length("depth_bias_noise_range")
 
     @property
     def depth_bias_mode(self) -> str:

@@ -54,10 +54,17 @@ def kappa_observability(J: np.ndarray, w: np.ndarray) -> float:
     return float(max(schur, 0.0) / Hkk)
 
 
+def range_noise_weight(rays: np.ndarray, normals: np.ndarray, r: np.ndarray, noise_range: float) -> np.ndarray:
+    """Inverse-variance weight of point-to-plane residuals of stereo points at range r: depth noise sigma_z ~ r^2
+    (one voxel-sized sigma at noise_range), seen along the target normal (|cos| of ray and normal)."""
+    cos = np.abs(np.einsum("ij,ij->i", rays, normals)) / np.maximum(np.linalg.norm(rays, axis=1), 1e-12)
+    return 1.0 / (1.0 + (cos * (r / noise_range) ** 2) ** 2)
+
+
 def fit_depth_bias(
     source: Cloud, target: Cloud, T_init: np.ndarray, max_distance: float, kernel_scale: float,
     iterations: int = 15, anneal_stages: int = 3, min_observability: float = 0.02, max_relative_error: float = 0.1,
-    min_shift: float = 0.0, min_matches: int = 30,
+    min_shift: float = 0.0, min_matches: int = 30, noise_range: float = 0.0,
 ) -> DepthBiasFit:
     """Fit the pose and kappa from T_init (Gauss-Newton, point-to-plane, Tukey weights whose scale shrinks from
     max_distance to kernel_scale); kept when kappa is observable (>= min_observability), plausible (|kappa| x the
@@ -84,6 +91,8 @@ def fit_depth_bias(
         n, qo = target.normals[idx[ok]], q[ok]
         e = np.einsum("ij,ij->i", n, qo - target.points[idx[ok]])
         w = np.where(np.abs(e) < scale, (1.0 - (e / scale) ** 2) ** 2, 0.0)
+        if noise_range > 0.0:
+            w = w * range_noise_weight(qo - transform_points(T, view[None])[0], n, r[ok], noise_range)
         dp = -(p[ok] - view) * (r[ok] / (1.0 + kappa * r[ok]))[:, None]  # d p / d kappa
         J = np.c_[np.cross(qo, n), n, np.einsum("ij,ij->i", n, dp @ T[:3, :3].T)]
         if it == 0:

@@ -148,7 +148,8 @@ def refine_depth_bias(source: Cloud, target: Cloud, refined: RefineResult, confi
     fit = fit_depth_bias(
         source, target, refined.transformation, config.icp_max_distance_factor * config.voxel_size,
         config.icp_kernel_factor * config.voxel_size, config.depth_bias_iterations, config.icp_anneal_stages,
-        config.depth_bias_min_observability, config.depth_bias_max_error, config.go_min_bias_factor * config.voxel_size)
+        config.depth_bias_min_observability, config.depth_bias_max_error, config.go_min_bias_factor * config.voxel_size,
+        noise_range=config.depth_bias_noise_range_m)
     if not fit.used:
         return refined
     return RefineResult(fit.transformation, refined.method + "+bias", refined.patches, fit.kappa)

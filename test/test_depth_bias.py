@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fflogo_core import RegistrationConfig, prepare, refine_from
-from fflogo_core.depth_bias import corrected, fit_depth_bias
+from fflogo_core.depth_bias import corrected, fit_depth_bias, range_noise_weight
 from fflogo_core.geometry import make_transform, registration_errors
 from scipy.spatial.transform import Rotation
 from test_reg_helpers import sample_surface, scene_mesh
@@ -83,3 +83,27 @@ def test_auto_picks_the_fit_outdoors_and_the_near_pass_indoors() -> None:
     assert RegistrationConfig(go_depth_bias="disparity").depth_bias_mode == "disparity"
     with pytest.raises(ValueError, match="go_depth_bias"):
         RegistrationConfig(go_depth_bias="scale")
+
+
+def test_range_noise_weight_follows_the_stereo_noise() -> None:
+    """The weight is 1 / (1 + (|cos| (r / r0)^2)^2): 1/2 at r0 seen head-on, 1 on a surface the ray grazes."""
+    rays = np.array([[0.0, 0.0, 4.0], [0.0, 0.0, 4.0], [0.0, 0.0, 8.0], [0.0, 0.0, 1.0]])
+    normals = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.0, 1.0]])
+    w = range_noise_weight(rays, normals, np.linalg.norm(rays, axis=1), 4.0)
+    assert np.allclose(w, [0.5, 1.0, 1.0 / 17.0, 1.0 / (1.0 + 1.0 / 256.0)])
+
+
+def test_far_stereo_errors_pull_the_unweighted_fit_more(room) -> None:
+    """Far points (beyond 2.5 m) read with a planted error that is not a disparity offset (a 6 cm sideways streak):
+    weighted by the stereo's range noise, the fit stays closer to the truth than unweighted."""
+    true, tgt = room
+    cfg = RegistrationConfig()
+    L = prepare(tgt, cfg)
+    r = np.linalg.norm(true - VIEW, axis=1)
+    streaked = true + np.where(r > 2.5, 1.0, 0.0)[:, None] * np.array([0.06, -0.06, 0.0]) / np.sqrt(2.0)
+    K = prepare(streaked, cfg, viewpoint=VIEW)
+    errs = {}
+    for noise_range in (0.0, 1.0):
+        fit = fit_depth_bias(K, L, np.eye(4), 0.15, 0.02, max_relative_error=1.0, noise_range=noise_range)
+        errs[noise_range] = registration_errors(fit.transformation, np.eye(4))[1]
+    assert errs[1.0] < 0.7 * errs[0.0] and errs[0.0] > 0.01 and errs[1.0] < 0.009, errs
