@@ -4,7 +4,7 @@
 #   fflogo replay bags/demo --out out/demo
 #   ros2 run fflogo_ros localizer --ros-args --params-file config/localizer.yaml
 # localizer.* and registration.* map one-to-one onto fflogo_core LocalizerConfig / RegistrationConfig fields;
-# 0 (or "") stands for None where a field is optional.
+# -1 (or "") stands for None where a field's default is None (0 keeps its meaning, "off" for most lengths).
 fflogo_localizer:
   ros__parameters:
     map_path: "bags/demo/map.pcd"  # prebuilt LiDAR map (.pcd or .ply); relative paths resolve against the working directory
@@ -108,7 +108,7 @@ fflogo_localizer:
       reacquire_gap: 0.5  # a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction
       reacquire_max_radius: 10.0  # largest radius (m) of that search
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized
-      max_translation_std: 0.0  # gate on the largest translational std (m) of the covariance (0.0 = None)
+      max_translation_std: -1.0  # gate on the largest translational std (m) of the covariance (-1.0 = None)
       max_prediction_dt: 1.0  # gaps longer than this (s) predict no motion instead of extrapolating
       odometry_check_translation: 0.05  # odometry and constant velocity predictions further apart (m) than this (slip): LOGO runs from both, the better fit wins
       odometry_check_rotation_deg: 3.0  # the same check on rotation (deg)
@@ -133,20 +133,21 @@ fflogo_localizer:
     registration:
       voxel_size: 0.05  # FF-LOGO isopycnic voxel (m)
       features: "auto"  # feature backend: 'auto' (learned at indoor scale, FPFH outdoors), 'fpfh', 'learned' or 'hybrid'
+      hybrid_pooling: "matches"  # RegistrationConfig.hybrid_pooling (see its comment in fflogo_core)
       refine: "logo"  # refinement: 'logo', 'go' or 'none'
       normal_radius_factor: 2.0  # RegistrationConfig.normal_radius_factor (see its comment in fflogo_core)
       normal_max_nn: 30  # RegistrationConfig.normal_max_nn (see its comment in fflogo_core)
       min_points: 10  # RegistrationConfig.min_points (see its comment in fflogo_core)
-      source_max_range: 0.0  # RegistrationConfig.source_max_range (see its comment in fflogo_core) (0.0 = None)
+      source_max_range: -1.0  # RegistrationConfig.source_max_range (see its comment in fflogo_core) (-1.0 = None)
       source_outlier_filter: true  # RegistrationConfig.source_outlier_filter (see its comment in fflogo_core)
       outlier_nb_neighbors: 20  # RegistrationConfig.outlier_nb_neighbors (see its comment in fflogo_core)
       outlier_std_ratio: 2.0  # RegistrationConfig.outlier_std_ratio (see its comment in fflogo_core)
-      feature_voxel_size: 0.0  # RegistrationConfig.feature_voxel_size (see its comment in fflogo_core) (0.0 = None)
+      feature_voxel_size: -1.0  # RegistrationConfig.feature_voxel_size (see its comment in fflogo_core) (-1.0 = None)
       fpfh_radius_factor: 5.0  # RegistrationConfig.fpfh_radius_factor (see its comment in fflogo_core)
       fpfh_max_nn: 100  # RegistrationConfig.fpfh_max_nn (see its comment in fflogo_core)
       num_correspondences: 3000  # FF correspondences budget
       max_match_points: 50000  # RegistrationConfig.max_match_points (see its comment in fflogo_core)
-      mutual_topk: 0  # RegistrationConfig.mutual_topk (see its comment in fflogo_core) (0 = None)
+      mutual_topk: -1  # RegistrationConfig.mutual_topk (see its comment in fflogo_core) (-1 = None)
       min_mutual_matches: 30  # RegistrationConfig.min_mutual_matches (see its comment in fflogo_core)
       coarse_method: "multi"  # coarse pose: 'multi' (verified hypotheses), 'ransac' or 'lgr' (one T_c)
       coarse_inlier_factor: 1.5  # RegistrationConfig.coarse_inlier_factor (see its comment in fflogo_core)
@@ -187,8 +188,8 @@ fflogo_localizer:
       depth_bias_iterations: 15  # RegistrationConfig.depth_bias_iterations (see its comment in fflogo_core)
       depth_bias_min_observability: 0.02  # RegistrationConfig.depth_bias_min_observability (see its comment in fflogo_core)
       depth_bias_max_error: 0.1  # RegistrationConfig.depth_bias_max_error (see its comment in fflogo_core)
-      depth_bias_noise_range: 0.0  # RegistrationConfig.depth_bias_noise_range (see its comment in fflogo_core) (0.0 = None)
-      go_max_range: 0.0  # RegistrationConfig.go_max_range (see its comment in fflogo_core) (0.0 = None)
+      depth_bias_noise_range: -1.0  # RegistrationConfig.depth_bias_noise_range (see its comment in fflogo_core) (-1.0 = None)
+      go_max_range: -1.0  # RegistrationConfig.go_max_range (see its comment in fflogo_core) (-1.0 = None)
       go_min_bias_factor: 0.25  # RegistrationConfig.go_min_bias_factor (see its comment in fflogo_core)
       go_min_points: 300  # RegistrationConfig.go_min_points (see its comment in fflogo_core)
       fitness_distance_factor: 1.5  # RegistrationConfig.fitness_distance_factor (see its comment in fflogo_core)
@@ -199,7 +200,7 @@ fflogo_localizer:
       min_patch_fitness: 0.2  # RegistrationConfig.min_patch_fitness (see its comment in fflogo_core)
       patch_weighting: "fitness"  # RegistrationConfig.patch_weighting (see its comment in fflogo_core)
       divergence_check: true  # RegistrationConfig.divergence_check (see its comment in fflogo_core)
-      divergence_max_translation: 0.0  # RegistrationConfig.divergence_max_translation (see its comment in fflogo_core) (0.0 = None)
+      divergence_max_translation: -1.0  # RegistrationConfig.divergence_max_translation (see its comment in fflogo_core) (-1.0 = None)
       divergence_max_rotation_deg: 10.0  # RegistrationConfig.divergence_max_rotation_deg (see its comment in fflogo_core)
       logo_select: true  # RegistrationConfig.logo_select (see its comment in fflogo_core)
       logo_polish: true  # RegistrationConfig.logo_polish (see its comment in fflogo_core)

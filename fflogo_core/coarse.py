@@ -174,10 +174,15 @@ def polish_candidates(cands: list[np.ndarray], source: Cloud, target: Cloud,
 
 
 def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
-                 score_source: Cloud, score_target: Cloud) -> tuple[list[np.ndarray], list[float]]:
+                 score_source: Cloud, score_target: Cloud,
+                 match_sets: list[tuple[np.ndarray, np.ndarray]] | None = None) -> tuple[list[np.ndarray], list[float]]:
     """Several coarse hypotheses (coarse_candidates), ranked by their score of score_source against score_target
-    (verify.py); returns (hypotheses, scores), best first."""
-    cands = coarse_candidates(src, dst, threshold, config)
+    (verify.py); returns (hypotheses, scores), best first. With match_sets, each set (one backend's matches) yields
+    its own candidates, and the distinct ones of all sets compete."""
+    cands = [T for s, d in (match_sets or [(src, dst)]) if len(s) >= 3 for T in coarse_candidates(s, d, threshold, config)]
+    if match_sets:
+        cands = [cands[i] for i in distinct(cands, len(cands), config.distinct_rotation_deg,
+                                            config.distinct_translation_factor * config.voxel_size)]
     if config.coarse_polish_iterations > 0:
         cands = polish_candidates(cands, score_source, score_target, config)
     _, scores = select_hypothesis(score_source, score_target, cands, config.hypothesis_distance_factor * config.voxel_size)
@@ -189,8 +194,10 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
 def estimate_coarse(
     src: np.ndarray, dst: np.ndarray, config: "RegistrationConfig",  # noqa: F821
     score_source: Cloud | None = None, score_target: Cloud | None = None,
+    match_sets: list[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> CoarseResult:
-    """T_c from matched points with the estimator named by config.coarse_method ('multi' needs the score clouds)."""
+    """T_c from matched points with the estimator named by config.coarse_method ('multi' needs the score clouds;
+    match_sets splits src/dst by backend for it, see multi_coarse)."""
     if len(src) < 3:
         raise ValueError(f"coarse registration needs >= 3 correspondences, got {len(src)}")
     threshold = config.coarse_inlier_factor * config.voxel_size
@@ -204,7 +211,7 @@ def estimate_coarse(
     elif config.coarse_method == "multi":
         if score_source is None or score_target is None:
             raise ValueError("coarse_method 'multi' needs the clouds to score its hypotheses on")
-        hypotheses, _ = multi_coarse(src, dst, threshold, config, score_source, score_target)
+        hypotheses, _ = multi_coarse(src, dst, threshold, config, score_source, score_target, match_sets)
         T = hypotheses[0]
     else:
         raise ValueError(f"unknown coarse_method {config.coarse_method!r}; use 'ransac', 'lgr' or 'multi'")

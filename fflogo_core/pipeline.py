@@ -124,8 +124,9 @@ def register(
     timings["matching"] = time.perf_counter() - t
     t = time.perf_counter()
     multi = cfg.coarse_method == "multi"
+    split = matched if len(matched) > 1 and cfg.hybrid_pooling == "hypotheses" else None
     coarse = estimate_coarse(src_m, dst_m, ff_cfg, scoring_source(K_f, ff_cfg, cfg.coarse_score) if multi else None,
-                             L_f if multi else None)
+                             L_f if multi else None, split)
     timings["coarse"] = time.perf_counter() - t
     hyps = coarse.hypotheses[: max(1, cfg.refine_hypotheses)] if cfg.refine != "none" else [coarse.transformation]
     t = time.perf_counter()

@@ -104,7 +104,8 @@ NODE_PARAMS: tuple[Param, ...] = (
     Param("initialpose.fit_radius", 0.75, "radius (m) around (x,y) of the map points used to find the floor"),
 )
 
-# Optional fields whose default is not None: their stand-in (0 / "") still means None (e.g. "no tilt prior").
+# Optional fields whose default is not None: their stand-in is 0 and means None (e.g. "no tilt prior"); a field whose
+# default is None has -1 as its stand-in, so that 0 keeps its own meaning ("off" for most lengths).
 OPTIONAL = ("planar_max_tilt_deg",)
 
 # Descriptions of LocalizerConfig fields, declared as `localizer.<field>` (every scalar field is declared; the
@@ -182,18 +183,21 @@ REGISTRATION_PARAMS: dict[str, str] = {
 
 
 
-def _stand_in(annotation: str) -> Any:
-    """The ROS value that stands for None in an optional field of this annotation (0, 0.0 or "")."""
-    for name, value in (("float", 0.0), ("int", 0), ("str", "")):
-        if name in str(annotation):
+def _stand_in(annotation: str, name: str = "") -> Any:
+    """The ROS value that stands for None in an optional field of this annotation: -1 / -1.0 (0 often means "off",
+    e.g. depth_bias_noise_range, or has its own meaning, e.g. feature_voxel_size), 0 / 0.0 for the OPTIONAL names,
+    "" for strings."""
+    zero = name in OPTIONAL
+    for kind, value in (("float", 0.0 if zero else -1.0), ("int", 0 if zero else -1), ("str", "")):
+        if kind in str(annotation):
             return value
     return None
 
 
-def _ros_default(value: Any, annotation: str) -> Any:
+def _ros_default(value: Any, annotation: str, name: str = "") -> Any:
     """A ROS-typed default for a dataclass field value, or None when the field is not a scalar."""
     if value is None:
-        return _stand_in(annotation)
+        return _stand_in(annotation, name)
     if isinstance(value, np.generic):
         value = value.item()
     return value if isinstance(value, (bool, int, float, str)) else None
@@ -204,10 +208,10 @@ def _group_params(prefix: str, instance: Any, descriptions: dict[str, str]) -> l
     out = []
     choices = literal_choices(type(instance))
     for f in fields(instance):
-        default = _ros_default(getattr(instance, f.name), f.type)
+        default = _ros_default(getattr(instance, f.name), f.type, f.name)
         if default is not None:
             optional = getattr(instance, f.name) is None or f.name in OPTIONAL
-            none_note = f" ({_stand_in(f.type)!r} = None)" if optional else ""
+            none_note = f" ({_stand_in(f.type, f.name)!r} = None)" if optional else ""
             generic = f"{type(instance).__name__}.{f.name} (see its comment in fflogo_core)"
             text = descriptions.get(f.name, generic) + none_note
             out.append(Param(f"{prefix}.{f.name}", default, text, choices.get(f.name, ())))
@@ -318,7 +322,7 @@ def _from_ros(name: str, value: Any, defaults: Any) -> Any:
     """Parameter value -> dataclass value (stand-in of an optional field -> None, int given for a float -> float)."""
     default = getattr(defaults, name)
     annotation = next(f.type for f in fields(defaults) if f.name == name)
-    if (default is None or name in OPTIONAL) and "None" in str(annotation) and value == _stand_in(annotation):
+    if (default is None or name in OPTIONAL) and "None" in str(annotation) and value == _stand_in(annotation, name):
         return None
     if isinstance(default, float) or (default is None and isinstance(value, (int, float))):
         value = float(value)
@@ -364,7 +368,7 @@ YAML_HEADER = """\
 #   fflogo replay bags/demo --out out/demo
 #   ros2 run fflogo_ros localizer --ros-args --params-file config/localizer.yaml
 # localizer.* and registration.* map one-to-one onto fflogo_core LocalizerConfig / RegistrationConfig fields;
-# 0 (or "") stands for None where a field is optional.
+# -1 (or "") stands for None where a field's default is None (0 keeps its meaning, "off" for most lengths).
 """
 
 

@@ -55,6 +55,27 @@ def test_multi_coarse_ranks_the_planted_pose_first() -> None:
         estimate_coarse(src, dst, cfg)
 
 
+def test_hypotheses_pooling_keeps_the_smaller_backends_pose() -> None:
+    """A backend's 600 matches agreeing on a wrong pose take every consistency seed of the pooled set, so pooling
+    the matches loses the other backend's 40 true ones; candidates drawn per backend keep the planted pose."""
+    rng = np.random.default_rng(4)
+    T, T_wrong = random_rigid(rng, 180.0, 3.0), random_rigid(rng, 180.0, 3.0)
+    cloud = rng.uniform(-5, 5, size=(2000, 3))
+    score_src = Cloud(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)))
+    score_tgt = Cloud(transform_points(T, cloud), score_src.normals)
+    src_a = cloud[rng.choice(len(cloud), 40, replace=False)]
+    src_b = rng.uniform(-5, 5, size=(600, 3))
+    sets = [(src_a, transform_points(T, src_a)), (src_b, transform_points(T_wrong, src_b))]
+    src, dst = (np.concatenate([s[i] for s in sets]) for i in (0, 1))
+    cfg = RegistrationConfig(coarse_method="multi", voxel_size=0.05)
+    pooled = estimate_coarse(src, dst, cfg, score_src, score_tgt)
+    assert registration_errors(pooled.transformation, T_wrong)[0] < 3.0  # near the wrong pose, far from T
+    assert registration_errors(pooled.transformation, T)[0] > 20.0
+    split = estimate_coarse(src, dst, cfg, score_src, score_tgt, match_sets=sets)
+    re, te = registration_errors(split.transformation, T)
+    assert re < 0.5 and te < 0.02
+
+
 def test_distinct_merges_near_duplicates() -> None:
     """Candidates within both limits of a kept one are skipped; far ones are kept in order."""
     a = np.eye(4)
