@@ -185,7 +185,8 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
                                             config.distinct_translation_factor * config.voxel_size)]
     if config.coarse_polish_iterations > 0:
         cands = polish_candidates(cands, score_source, score_target, config)
-    _, scores = select_hypothesis(score_source, score_target, cands, config.hypothesis_distance_factor * config.voxel_size)
+    _, scores = select_hypothesis(score_source, score_target, cands, config.hypothesis_distance_factor * config.voxel_size,
+                                  config.hypothesis_normal_angle_deg)
     order = np.argsort(-np.asarray(scores), kind="stable")
     log.debug("coarse multi: %d hypotheses, best scores %s", len(cands), np.round(np.asarray(scores)[order[:5]], 3))
     return [cands[i] for i in order], [float(scores[i]) for i in order]

@@ -122,6 +122,9 @@ class RegistrationConfig:
     hypothesis_score: ScoreKind = "structure"  # refined candidates: the source off its dominant plane, or all of it
     hypothesis_distance_factor: float = 2.0  # a coarse candidate's score: source points within this x FF voxel
     plane_distance_factor: float = 1.0  # dominant-plane inliers lie within this x voxel of the plane
+    # a scored inlier's normal (rotated) must lie within this angle of its target point's, signs included (both face
+    # their sensors); 0 = off, distance only (verify.select_hypothesis)
+    hypothesis_normal_angle_deg: float = 0.0
     refine_hypotheses: int = 3  # the best coarse candidates each refined (GO / LOGO), the best result kept
     # feature-coupled target set L~ (see pipeline module docstring)
     target_set: TargetSetKind = "coupled"

@@ -139,7 +139,7 @@ def register(
     best = 0
     if len(outcomes) > 1:  # each coarse hypothesis refined; the best on the same score as the hypotheses
         best, _ = select_hypothesis(score_K, L, [o.transformation for o in outcomes],
-                                    cfg.fitness_distance_factor * cfg.voxel_size)
+                                    cfg.fitness_distance_factor * cfg.voxel_size, cfg.hypothesis_normal_angle_deg)
     refined, L_tilde = outcomes[best], couplings[best]
     timings["refine"] = time.perf_counter() - t
     refined = _depth_bias_stage(K, L, refined, cfg, timings)

@@ -290,7 +290,8 @@ def refine_logo(
     best = 0
     if len(candidates) > 1:
         distance = config.fitness_distance_factor * config.voxel_size
-        best, scores = select_hypothesis(score_source or source, score_target or target, candidates, distance)
+        best, scores = select_hypothesis(score_source or source, score_target or target, candidates, distance,
+                                         config.hypothesis_normal_angle_deg)
         log.debug("LOGO hypotheses: %s -> %s", np.round(scores, 3).tolist(), labels[best])
     T, method = candidates[best], labels[best]
     if config.logo_polish:

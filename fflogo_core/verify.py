@@ -52,15 +52,24 @@ def scoring_source(cloud: Cloud, config: "RegistrationConfig", kind: str | None 
     raise ValueError(f"unknown hypothesis score {kind!r}; use 'fitness' or 'structure'")
 
 
-def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray], distance: float) -> tuple[int, list[float]]:
-    """Index of the candidate with the highest global fitness of source against target (first on ties), and all scores."""
+def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray], distance: float,
+                      max_normal_angle_deg: float = 0.0) -> tuple[int, list[float]]:
+    """Index of the candidate with the highest global fitness of source against target (first on ties), and all scores.
+
+    With max_normal_angle_deg > 0 an inlier also needs its rotated normal within that angle of its nearest target
+    point's normal, signs included (both clouds' normals face their own sensors): a pose that lays a facade onto
+    the back of another, or a car's side onto the road's edge, no longer scores them."""
     if not candidates:
         raise ValueError("hypothesis selection needs at least one candidate")
     if len(target.points) == 0 or len(source.points) == 0:
         return 0, [0.0] * len(candidates)
     index = KnnIndex(target.points)  # one tree for every candidate (evaluate_registration would rebuild it per call)
+    min_dot = np.cos(np.radians(max_normal_angle_deg)) if max_normal_angle_deg > 0.0 else None
     scores = []
     for T in candidates:
-        dist = index.query(transform_points(T, source.points), 1)[1][:, 0]
-        scores.append(float((dist < distance).mean()))  # strict, as evaluate_registration's radius search
+        idx, dist = index.query(transform_points(T, source.points), 1)
+        inlier = dist[:, 0] < distance  # strict, as evaluate_registration's radius search
+        if min_dot is not None:
+            inlier &= np.einsum("ij,ij->i", source.normals @ T[:3, :3].T, target.normals[idx[:, 0]]) >= min_dot
+        scores.append(float(inlier.mean()))
     return int(np.argmax(scores)), scores

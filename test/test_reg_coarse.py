@@ -76,6 +76,29 @@ def test_hypotheses_pooling_keeps_the_smaller_backends_pose() -> None:
     assert re < 0.5 and te < 0.02
 
 
+def test_register_hands_each_backends_matches_to_the_coarse_stage(monkeypatch) -> None:
+    """features='hybrid' with hybrid_pooling='hypotheses': register() passes one match set per backend (the pool is
+    their concatenation) and still recovers a planted pair; 'matches' passes none."""
+    import fflogo_core.pipeline as pipeline
+
+    seen: list[object] = []
+
+    def spy(src, dst, cfg, score_source=None, score_target=None, match_sets=None):
+        seen.append(match_sets)
+        if match_sets is not None:
+            assert sum(len(s) for s, _ in match_sets) == len(src)
+        return estimate_coarse(src, dst, cfg, score_source, score_target, match_sets)
+
+    monkeypatch.setattr(pipeline, "estimate_coarse", spy)
+    source, target, T = scene_pair(3, max_angle_deg=60.0)
+    res = register(source, target, RegistrationConfig(features="hybrid", hybrid_pooling="hypotheses"))
+    assert seen[-1] is not None and len(seen[-1]) == 2
+    re, te = registration_errors(res.transformation, T)
+    assert re < 5.0 and te < 0.1
+    register(source, target, RegistrationConfig(features="hybrid", refine="none"))
+    assert seen[-1] is None
+
+
 def test_distinct_merges_near_duplicates() -> None:
     """Candidates within both limits of a kept one are skipped; far ones are kept in order."""
     a = np.eye(4)
@@ -117,6 +140,20 @@ def test_structure_score_rejects_a_ground_aligned_flip() -> None:
     best, scores = select_hypothesis(structure_cloud(K, 0.1), L, [wrong, T], 0.3)
     assert best == 1 and scores[1] > 0.9 and scores[0] < 0.5
     assert scoring_source(K, RegistrationConfig(hypothesis_score="fitness")) is K
+
+
+def test_normal_agreement_rejects_a_pose_that_shows_a_wall_its_back() -> None:
+    """A 180 deg turn about a wall's vertical axis lays every wall point on the wall again, normals reversed: plain
+    fitness ties it with the truth (and keeps the first), the signed normal check prefers the truth."""
+    rng = np.random.default_rng(5)
+    half = np.column_stack([np.zeros(400), rng.uniform(0, 2, 400), rng.uniform(0, 2, 400)])
+    wall = np.vstack([half, half * [1.0, -1.0, 1.0]])  # symmetric about the turn's axis
+    cloud = Cloud(wall, np.tile([1.0, 0.0, 0.0], (len(wall), 1)))  # facing a sensor at +x
+    flip = make_transform(Rotation.from_euler("z", 180, degrees=True).as_matrix(), np.zeros(3))
+    best, scores = select_hypothesis(cloud, cloud, [flip, np.eye(4)], 0.05)
+    assert best == 0 and scores[0] == scores[1] == 1.0
+    best, scores = select_hypothesis(cloud, cloud, [flip, np.eye(4)], 0.05, max_normal_angle_deg=45.0)
+    assert best == 1 and scores[0] == 0.0 and scores[1] == 1.0
 
 
 def test_off_plane_mask_keeps_all_without_a_dominant_plane() -> None:
