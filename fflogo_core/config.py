@@ -13,7 +13,7 @@ TargetSetKind = Literal["coupled", "all"]
 FallbackKind = Literal["go", "coarse"]
 DegeneracyAction = Literal["drop", "weight"]
 DepthBiasKind = Literal["auto", "disparity", "near", "off"]
-PoolingKind = Literal["matches", "hypotheses"]
+PoolingKind = Literal["matches", "hypotheses", "each"]
 
 # Paper, Sec. IV-A: mutual top-k with k=1 for 250/500/1000 correspondences, k=2 for 2500, k=3 for 5000.
 TOPK_SCHEDULE: dict[int, int] = {250: 1, 500: 1, 1000: 1, 2500: 2, 5000: 3}
@@ -73,8 +73,9 @@ class RegistrationConfig:
     # auto: the learned network (MODEL.md) at indoor scale, FPFH at outdoor scale, where the network (trained on a
     # 0.1 m grid) lost to it on real KITTI stereo (BENCHMARKS.md); hybrid runs both backends
     features: FeatureKind = "auto"
-    # hybrid: pool both backends' matches before the coarse stage, or draw coarse candidates from each backend's
-    # matches on its own and score them together (coarse_method "multi")
+    # hybrid: pool both backends' matches before the coarse stage ("matches"); draw coarse candidates from each
+    # backend's matches and rank them together ("hypotheses"); or rank each backend's on its own and refine the best
+    # refine_hypotheses of each ("each"); the last two need coarse_method "multi"
     hybrid_pooling: PoolingKind = "matches"
     refine: RefineKind = "logo"
     # isopycnic sampling

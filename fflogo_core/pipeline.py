@@ -124,11 +124,12 @@ def register(
     timings["matching"] = time.perf_counter() - t
     t = time.perf_counter()
     multi = cfg.coarse_method == "multi"
-    split = matched if len(matched) > 1 and cfg.hybrid_pooling == "hypotheses" else None
+    split = matched if len(matched) > 1 and cfg.hybrid_pooling != "matches" else None
     coarse = estimate_coarse(src_m, dst_m, ff_cfg, scoring_source(K_f, ff_cfg, cfg.coarse_score) if multi else None,
                              L_f if multi else None, split)
     timings["coarse"] = time.perf_counter() - t
-    hyps = coarse.hypotheses[: max(1, cfg.refine_hypotheses)] if cfg.refine != "none" else [coarse.transformation]
+    per = len(matched) if split and cfg.hybrid_pooling == "each" else 1  # "each": every backend's best refined
+    hyps = coarse.hypotheses[: max(1, cfg.refine_hypotheses) * per] if cfg.refine != "none" else [coarse.transformation]
     t = time.perf_counter()
     score_K = scoring_source(K, cfg) if len(hyps) > 1 or _logo_selects(cfg) else K
     threshold = ff_cfg.coarse_inlier_factor * ff_cfg.voxel_size

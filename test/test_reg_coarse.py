@@ -1,6 +1,8 @@
 """The verified multi-hypothesis coarse stage, the structure score, the scale knob and the feature-backend choice."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -74,6 +76,9 @@ def test_hypotheses_pooling_keeps_the_smaller_backends_pose() -> None:
     split = estimate_coarse(src, dst, cfg, score_src, score_tgt, match_sets=sets)
     re, te = registration_errors(split.transformation, T)
     assert re < 0.5 and te < 0.02
+    each = estimate_coarse(src, dst, replace(cfg, hybrid_pooling="each"), score_src, score_tgt, match_sets=sets)
+    first, second = (registration_errors(H, T)[0] for H in each.hypotheses[:2])
+    assert first < 0.5 and registration_errors(each.hypotheses[1], T_wrong)[0] < 3.0 and second > 20.0  # each set's best
 
 
 def test_register_hands_each_backends_matches_to_the_coarse_stage(monkeypatch) -> None:
