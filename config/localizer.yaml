@@ -170,6 +170,7 @@ fflogo_localizer:
       plane_distance_factor: 1.0  # RegistrationConfig.plane_distance_factor (see its comment in fflogo_core)
       hypothesis_normal_angle_deg: 0.0  # RegistrationConfig.hypothesis_normal_angle_deg (see its comment in fflogo_core)
       refine_hypotheses: 3  # RegistrationConfig.refine_hypotheses (see its comment in fflogo_core)
+      select_after_bias: false  # RegistrationConfig.select_after_bias (see its comment in fflogo_core)
       target_set: "coupled"  # RegistrationConfig.target_set (see its comment in fflogo_core)
       feature_coupled_factor: 3.0  # RegistrationConfig.feature_coupled_factor (see its comment in fflogo_core)
       min_coupled_inliers: 10  # RegistrationConfig.min_coupled_inliers (see its comment in fflogo_core)

@@ -127,6 +127,7 @@ class RegistrationConfig:
     # their sensors); 0 = off, distance only (verify.select_hypothesis)
     hypothesis_normal_angle_deg: float = 0.0
     refine_hypotheses: int = 3  # the best coarse candidates each refined (GO / LOGO), the best result kept
+    select_after_bias: bool = False  # each refined candidate gets its depth-bias fit before the choice (else the winner)
     # feature-coupled target set L~ (see pipeline module docstring)
     target_set: TargetSetKind = "coupled"
     feature_coupled_factor: float = 3.0  # L~ radius around inlier target points, x voxel_size (pipeline docstring)

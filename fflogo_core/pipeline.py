@@ -18,6 +18,7 @@ import numpy as np
 import open3d as o3d
 
 from .coarse import estimate_coarse, inlier_mask
+from .depth_bias import corrected
 from .config import RegistrationConfig
 from .features import FeatureBackend, backend_kinds, make_backend
 from .features.base import Cloud, Features
@@ -138,12 +139,15 @@ def register(
     t = time.perf_counter()
     outcomes = [refine(K, L_h, T_h, cfg, score_target=L, score_source=score_K) for T_h, L_h in zip(hyps, couplings)]
     best = 0
+    biased = cfg.select_after_bias and len(outcomes) > 1
+    if biased:  # each outcome gets its depth-bias fit before the choice, and is scored as corrected
+        outcomes = [refine_depth_bias(K, L, o, cfg) for o in outcomes]
     if len(outcomes) > 1:  # each coarse hypothesis refined; the best on the same score as the hypotheses
-        best, _ = select_hypothesis(score_K, L, [o.transformation for o in outcomes],
-                                    cfg.fitness_distance_factor * cfg.voxel_size, cfg.hypothesis_normal_angle_deg)
+        best = _best_outcome(score_K, L, outcomes, cfg)
     refined, L_tilde = outcomes[best], couplings[best]
     timings["refine"] = time.perf_counter() - t
-    refined = _depth_bias_stage(K, L, refined, cfg, timings)
+    if not biased:
+        refined = _depth_bias_stage(K, L, refined, cfg, timings)
     result = _result(K, L, refined, coarse.transformation, n_corr, cfg, timings, t_all)
     result.num_inliers = coarse.num_inliers
     result.hypothesis = best
@@ -151,6 +155,18 @@ def register(
     log.debug("register: %d corr, %d inliers, |L~|=%d, %s, %.3fs", n_corr, coarse.num_inliers,
               len(L_tilde.points), refined.method, timings["total"])
     return result
+
+
+def _best_outcome(score_K: Cloud, L: Cloud, outcomes: list[RefineResult], cfg: RegistrationConfig) -> int:
+    """Index of the refined outcome with the best score of score_K (each corrected by its own depth bias) on L."""
+    distance = cfg.fitness_distance_factor * cfg.voxel_size
+    if not any(o.depth_bias for o in outcomes):
+        return select_hypothesis(score_K, L, [o.transformation for o in outcomes], distance,
+                                 cfg.hypothesis_normal_angle_deg)[0]
+    scores = [select_hypothesis(Cloud(corrected(score_K.points, score_K.sensor(), o.depth_bias), score_K.normals,
+                                      score_K.viewpoint), L, [o.transformation], distance,
+                                cfg.hypothesis_normal_angle_deg)[1][0] for o in outcomes]
+    return int(np.argmax(scores))
 
 
 def _logo_selects(cfg: RegistrationConfig) -> bool:

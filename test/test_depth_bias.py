@@ -8,6 +8,7 @@ import pytest
 
 from fflogo_core import RegistrationConfig, prepare, refine_from
 from fflogo_core.depth_bias import corrected, fit_depth_bias, range_noise_weight
+from fflogo_core.features.base import Cloud
 from fflogo_core.geometry import make_transform, registration_errors
 from scipy.spatial.transform import Rotation
 from test_reg_helpers import sample_surface, scene_mesh
@@ -107,3 +108,22 @@ def test_far_stereo_errors_pull_the_unweighted_fit_more(room) -> None:
         fit = fit_depth_bias(K, L, np.eye(4), 0.15, 0.02, max_relative_error=1.0, noise_range=noise_range)
         errs[noise_range] = registration_errors(fit.transformation, np.eye(4))[1]
     assert errs[1.0] < 0.7 * errs[0.0] and errs[0.0] > 0.01 and errs[1.0] < 0.009, errs
+
+
+def test_outcomes_are_scored_as_corrected_by_their_own_depth_bias() -> None:
+    """Two outcomes with the same pose: one carries the source's true depth bias, one none. Scored as corrected, the
+    first explains every point; the uncorrected source is read too far and scores less (select_after_bias)."""
+    from fflogo_core.pipeline import _best_outcome
+    from fflogo_core.refine import RefineResult
+
+    rng = np.random.default_rng(11)
+    truth = np.column_stack([rng.uniform(-5, 5, 3000), rng.uniform(-1, 2, 3000), rng.uniform(8, 25, 3000)])
+    kappa = 0.004
+    r = np.linalg.norm(truth, axis=1)
+    source = truth * (1.0 + kappa * r)[:, None]  # read too far, in proportion to range
+    normals = np.tile([0.0, 0.0, -1.0], (len(truth), 1))
+    K, L = Cloud(source, normals, np.zeros(3)), Cloud(truth, normals)
+    cfg = RegistrationConfig(voxel_size=0.3)
+    plain, biased = RefineResult(np.eye(4), "go"), RefineResult(np.eye(4), "go+bias", depth_bias=kappa)
+    assert _best_outcome(K, L, [plain, biased], cfg) == 1
+    assert _best_outcome(K, L, [plain, RefineResult(np.eye(4), "go")], cfg) == 0
