@@ -180,13 +180,14 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
     (verify.py); returns (hypotheses, scores), best first. With match_sets, each set (one backend's matches) yields
     its own candidates, and the distinct ones of all sets compete; with config.hybrid_pooling "each" every set
     ranks its own, and the result takes each set's best, then each set's second, and so on."""
+    match_sets = [(s, d) for s, d in match_sets or () if len(s) >= 3] or None  # none with 3 matches: the pool
     if match_sets and config.hybrid_pooling == "each":
-        ranked = [multi_coarse(s, d, threshold, config, score_source, score_target) for s, d in match_sets if len(s) >= 3]
+        ranked = [multi_coarse(s, d, threshold, config, score_source, score_target) for s, d in match_sets]
         rounds = [sorted(((r[1][i], r[0][i]) for r in ranked if i < len(r[0])), key=lambda p: -p[0])
                   for i in range(max(len(r[0]) for r in ranked))]  # rank i of every set, best score first
         merged = [pair for rnd in rounds for pair in rnd]
         return [T for _, T in merged], [sc for sc, _ in merged]
-    cands = [T for s, d in (match_sets or [(src, dst)]) if len(s) >= 3 for T in coarse_candidates(s, d, threshold, config)]
+    cands = [T for s, d in (match_sets or [(src, dst)]) for T in coarse_candidates(s, d, threshold, config)]
     if match_sets:
         cands = [cands[i] for i in distinct(cands, len(cands), config.distinct_rotation_deg,
                                             config.distinct_translation_factor * config.voxel_size)]

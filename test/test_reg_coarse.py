@@ -76,6 +76,9 @@ def test_hypotheses_pooling_keeps_the_smaller_backends_pose() -> None:
     split = estimate_coarse(src, dst, cfg, score_src, score_tgt, match_sets=sets)
     re, te = registration_errors(split.transformation, T)
     assert re < 0.5 and te < 0.02
+    tiny = [(src_a[:2], dst[:2]), (src_b[:2], dst[40:42])]  # no set with 3 matches: the pooled 4 are used
+    assert len(estimate_coarse(np.vstack([s for s, _ in tiny]), np.vstack([d for _, d in tiny]), cfg, score_src,
+                               score_tgt, match_sets=tiny).hypotheses) >= 1
     each = estimate_coarse(src, dst, replace(cfg, hybrid_pooling="each"), score_src, score_tgt, match_sets=sets)
     first, second = (registration_errors(H, T)[0] for H in each.hypotheses[:2])
     assert first < 0.5 and registration_errors(each.hypotheses[1], T_wrong)[0] < 3.0 and second > 20.0  # each set's best
