@@ -4,7 +4,7 @@
 #   fflogo replay bags/demo --out out/demo
 #   ros2 run fflogo_ros localizer --ros-args --params-file config/localizer.yaml
 # localizer.* and registration.* map one-to-one onto fflogo_core LocalizerConfig / RegistrationConfig fields;
-# -1 (or "") stands for None where a field's default is None (0 keeps its meaning, "off" for most lengths).
+# 0 (or "") stands for None where a field is optional; -1 where 0 is a value of its own (a length's "off").
 fflogo_localizer:
   ros__parameters:
     map_path: "bags/demo/map.pcd"  # prebuilt LiDAR map (.pcd or .ply); relative paths resolve against the working directory
@@ -108,7 +108,7 @@ fflogo_localizer:
       reacquire_gap: 0.5  # a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction
       reacquire_max_radius: 10.0  # largest radius (m) of that search
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized
-      max_translation_std: -1.0  # gate on the largest translational std (m) of the covariance (-1.0 = None)
+      max_translation_std: 0.0  # gate on the largest translational std (m) of the covariance (0.0 = None)
       max_prediction_dt: 1.0  # gaps longer than this (s) predict no motion instead of extrapolating
       odometry_check_translation: 0.05  # odometry and constant velocity predictions further apart (m) than this (slip): LOGO runs from both, the better fit wins
       odometry_check_rotation_deg: 3.0  # the same check on rotation (deg)
@@ -147,7 +147,7 @@ fflogo_localizer:
       fpfh_max_nn: 100  # RegistrationConfig.fpfh_max_nn (see its comment in fflogo_core)
       num_correspondences: 3000  # FF correspondences budget
       max_match_points: 50000  # RegistrationConfig.max_match_points (see its comment in fflogo_core)
-      mutual_topk: -1  # RegistrationConfig.mutual_topk (see its comment in fflogo_core) (-1 = None)
+      mutual_topk: 0  # RegistrationConfig.mutual_topk (see its comment in fflogo_core) (0 = None)
       min_mutual_matches: 30  # RegistrationConfig.min_mutual_matches (see its comment in fflogo_core)
       coarse_method: "multi"  # coarse pose: 'multi' (verified hypotheses), 'ransac' or 'lgr' (one T_c)
       coarse_inlier_factor: 1.5  # RegistrationConfig.coarse_inlier_factor (see its comment in fflogo_core)
@@ -202,7 +202,7 @@ fflogo_localizer:
       min_patch_fitness: 0.2  # RegistrationConfig.min_patch_fitness (see its comment in fflogo_core)
       patch_weighting: "fitness"  # RegistrationConfig.patch_weighting (see its comment in fflogo_core)
       divergence_check: true  # RegistrationConfig.divergence_check (see its comment in fflogo_core)
-      divergence_max_translation: -1.0  # RegistrationConfig.divergence_max_translation (see its comment in fflogo_core) (-1.0 = None)
+      divergence_max_translation: 0.0  # RegistrationConfig.divergence_max_translation (see its comment in fflogo_core) (0.0 = None)
       divergence_max_rotation_deg: 10.0  # RegistrationConfig.divergence_max_rotation_deg (see its comment in fflogo_core)
       logo_select: true  # RegistrationConfig.logo_select (see its comment in fflogo_core)
       logo_polish: true  # RegistrationConfig.logo_polish (see its comment in fflogo_core)

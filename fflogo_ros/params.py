@@ -104,9 +104,11 @@ NODE_PARAMS: tuple[Param, ...] = (
     Param("initialpose.fit_radius", 0.75, "radius (m) around (x,y) of the map points used to find the floor"),
 )
 
-# Optional fields whose default is not None: their stand-in is 0 and means None (e.g. "no tilt prior"); a field whose
-# default is None has -1 as its stand-in, so that 0 keeps its own meaning ("off" for most lengths).
+# Optional fields whose default is not None: their stand-in (0 / "") still means None (e.g. "no tilt prior").
 OPTIONAL = ("planar_max_tilt_deg",)
+# Optional fields where 0 is a value of its own ("off", or feature_voxel_size's "= voxel_size"): -1 stands for None
+# (follow voxel_size) there. Elsewhere 0 stands for None: a gate or a count of 0 would mean nothing.
+ZERO_IS_A_VALUE = ("source_max_range", "feature_voxel_size", "depth_bias_noise_range", "go_max_range")
 
 # Descriptions of LocalizerConfig fields, declared as `localizer.<field>` (every scalar field is declared; the
 # defaults come from LocalizerConfig(); fields missing here get a generic description).
@@ -184,11 +186,10 @@ REGISTRATION_PARAMS: dict[str, str] = {
 
 
 def _stand_in(annotation: str, name: str = "") -> Any:
-    """The ROS value that stands for None in an optional field of this annotation: -1 / -1.0 (0 often means "off",
-    e.g. depth_bias_noise_range, or has its own meaning, e.g. feature_voxel_size), 0 / 0.0 for the OPTIONAL names,
-    "" for strings."""
-    zero = name in OPTIONAL
-    for kind, value in (("float", 0.0 if zero else -1.0), ("int", 0 if zero else -1), ("str", "")):
+    """The ROS value that stands for None in an optional field of this annotation: 0 / 0.0, -1 / -1.0 for the
+    ZERO_IS_A_VALUE names, "" for strings."""
+    none = -1 if name in ZERO_IS_A_VALUE else 0
+    for kind, value in (("float", float(none)), ("int", none), ("str", "")):
         if kind in str(annotation):
             return value
     return None
@@ -368,7 +369,7 @@ YAML_HEADER = """\
 #   fflogo replay bags/demo --out out/demo
 #   ros2 run fflogo_ros localizer --ros-args --params-file config/localizer.yaml
 # localizer.* and registration.* map one-to-one onto fflogo_core LocalizerConfig / RegistrationConfig fields;
-# -1 (or "") stands for None where a field's default is None (0 keeps its meaning, "off" for most lengths).
+# 0 (or "") stands for None where a field is optional; -1 where 0 is a value of its own (a length's "off").
 """
 
 

@@ -63,17 +63,23 @@ def test_yaml_matches_demo_robot_and_core_config() -> None:
 
 
 def test_stand_ins_and_int_for_float() -> None:
-    """0 disables an optional gate; -1 stands for a None default, so 0 keeps its meaning; int for float is accepted."""
+    """0 disables an optional gate; -1 is None where 0 is a value of its own (a length's "off"); int for float ok."""
     values = {p.name: p.default for p in P.all_params()}
     values.update({"localizer.planar_max_tilt_deg": 0.0, "localizer.crop_radius": 7, "localizer.max_translation_std": 0.2})
     cfg = P.Settings(values).localizer_config()
     assert cfg.planar_max_tilt_deg is None and cfg.crop_radius == 7.0 and isinstance(cfg.crop_radius, float)
     assert cfg.max_translation_std == 0.2
     values.update({"registration.depth_bias_noise_range": 0.0, "registration.go_max_range": -1.0,
-                   "registration.feature_voxel_size": 0.0, "registration.mutual_topk": -1})
-    reg = P.Settings(values).localizer_config().registration
+                   "registration.feature_voxel_size": 0.0, "registration.mutual_topk": 0,
+                   "localizer.max_translation_std": 0.0})
+    cfg = P.Settings(values).localizer_config()
+    reg = cfg.registration
     assert reg.depth_bias_noise_range == 0.0 and reg.depth_bias_noise_range_m == 0.0  # 0 = off, not "follow voxel"
-    assert reg.go_max_range is None and reg.feature_voxel_size == 0.0 and reg.mutual_topk is None
+    assert reg.go_max_range is None and reg.feature_voxel_size == 0.0
+    assert reg.mutual_topk is None and cfg.max_translation_std is None  # a k or a gate of 0 means nothing: None
+    from fflogo_core import RegistrationConfig
+
+    assert all(getattr(RegistrationConfig(), name) is None for name in P.ZERO_IS_A_VALUE)  # no stale names
     values["extrinsic.xyz"] = [0.0, float("nan"), 0.0]
     with pytest.raises(ValueError, match="extrinsic.xyz"):
         P.Settings(values).localizer_config()
