@@ -18,8 +18,8 @@ import numpy as np
 import open3d as o3d
 
 from .coarse import estimate_coarse, inlier_mask
-from .depth_bias import corrected
 from .config import RegistrationConfig
+from .depth_bias import corrected
 from .features import FeatureBackend, backend_kinds, make_backend
 from .features.base import Cloud, Features
 from .geometry import ArrayLike, to_o3d
@@ -141,11 +141,13 @@ def register(
     best = 0
     biased = cfg.select_after_bias and len(outcomes) > 1
     if biased:  # each outcome gets its depth-bias fit before the choice, and is scored as corrected
+        t_bias = time.perf_counter()
         outcomes = [refine_depth_bias(K, L, o, cfg) for o in outcomes]
+        timings["depth_bias"] = time.perf_counter() - t_bias
     if len(outcomes) > 1:  # each coarse hypothesis refined; the best on the same score as the hypotheses
         best = _best_outcome(score_K, L, outcomes, cfg)
     refined, L_tilde = outcomes[best], couplings[best]
-    timings["refine"] = time.perf_counter() - t
+    timings["refine"] = time.perf_counter() - t - timings.get("depth_bias", 0.0)
     if not biased:
         refined = _depth_bias_stage(K, L, refined, cfg, timings)
     result = _result(K, L, refined, coarse.transformation, n_corr, cfg, timings, t_all)
