@@ -10,7 +10,7 @@ import open3d as o3d
 from .features.base import Cloud
 from .geometry import kabsch, rotation_error_deg, to_o3d, transform_points
 from .refine import icp_point_to_plane
-from .verify import select_hypothesis
+from .verify import FreeSpace, select_hypothesis
 
 log = logging.getLogger(__name__)
 
@@ -175,14 +175,17 @@ def polish_candidates(cands: list[np.ndarray], source: Cloud, target: Cloud,
 
 def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
                  score_source: Cloud, score_target: Cloud,
-                 match_sets: list[tuple[np.ndarray, np.ndarray]] | None = None) -> tuple[list[np.ndarray], list[float]]:
+                 match_sets: list[tuple[np.ndarray, np.ndarray]] | None = None,
+                 free_space: FreeSpace | None = None) -> tuple[list[np.ndarray], list[float]]:
     """Several coarse hypotheses (coarse_candidates), ranked by their score of score_source against score_target
     (verify.py); returns (hypotheses, scores), best first. With match_sets, each set (one backend's matches) yields
     its own candidates, and the distinct ones of all sets compete; with config.hybrid_pooling "each" every set
-    ranks its own, and the result takes each set's best, then each set's second, and so on."""
+    ranks its own, and the result takes each set's best, then each set's second, and so on. free_space adds its
+    term to the score (verify.select_hypothesis)."""
     match_sets = [(s, d) for s, d in match_sets or () if len(s) >= 3] or None  # none with 3 matches: the pool
     if match_sets and config.hybrid_pooling == "each":
-        ranked = [multi_coarse(s, d, threshold, config, score_source, score_target) for s, d in match_sets]
+        ranked = [multi_coarse(s, d, threshold, config, score_source, score_target, free_space=free_space)
+                  for s, d in match_sets]
         rounds = [sorted(((r[1][i], r[0][i]) for r in ranked if i < len(r[0])), key=lambda p: -p[0])
                   for i in range(max(len(r[0]) for r in ranked))]  # rank i of every set, best score first
         merged = [pair for rnd in rounds for pair in rnd]
@@ -194,7 +197,7 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
     if config.coarse_polish_iterations > 0:
         cands = polish_candidates(cands, score_source, score_target, config)
     _, scores = select_hypothesis(score_source, score_target, cands, config.hypothesis_distance_factor * config.voxel_size,
-                                  config.hypothesis_normal_angle_deg)
+                                  config.hypothesis_normal_angle_deg, free_space)
     order = np.argsort(-np.asarray(scores), kind="stable")
     log.debug("coarse multi: %d hypotheses, best scores %s", len(cands), np.round(np.asarray(scores)[order[:5]], 3))
     return [cands[i] for i in order], [float(scores[i]) for i in order]
@@ -203,10 +206,10 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
 def estimate_coarse(
     src: np.ndarray, dst: np.ndarray, config: "RegistrationConfig",  # noqa: F821
     score_source: Cloud | None = None, score_target: Cloud | None = None,
-    match_sets: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    match_sets: list[tuple[np.ndarray, np.ndarray]] | None = None, free_space: FreeSpace | None = None,
 ) -> CoarseResult:
     """T_c from matched points with the estimator named by config.coarse_method ('multi' needs the score clouds;
-    match_sets splits src/dst by backend for it, see multi_coarse)."""
+    match_sets splits src/dst by backend for it and free_space joins its score, see multi_coarse)."""
     if len(src) < 3:
         raise ValueError(f"coarse registration needs >= 3 correspondences, got {len(src)}")
     threshold = config.coarse_inlier_factor * config.voxel_size
@@ -220,7 +223,7 @@ def estimate_coarse(
     elif config.coarse_method == "multi":
         if score_source is None or score_target is None:
             raise ValueError("coarse_method 'multi' needs the clouds to score its hypotheses on")
-        hypotheses, _ = multi_coarse(src, dst, threshold, config, score_source, score_target, match_sets)
+        hypotheses, _ = multi_coarse(src, dst, threshold, config, score_source, score_target, match_sets, free_space)
         T = hypotheses[0]
     else:
         raise ValueError(f"unknown coarse_method {config.coarse_method!r}; use 'ransac', 'lgr' or 'multi'")

@@ -14,6 +14,7 @@ FallbackKind = Literal["go", "coarse"]
 DegeneracyAction = Literal["drop", "weight"]
 DepthBiasKind = Literal["auto", "disparity", "near", "off"]
 PoolingKind = Literal["matches", "hypotheses", "each"]
+FreeSpaceStages = Literal["refined", "both"]
 
 # Paper, Sec. IV-A: mutual top-k with k=1 for 250/500/1000 correspondences, k=2 for 2500, k=3 for 5000.
 TOPK_SCHEDULE: dict[int, int] = {250: 1, 500: 1, 1000: 1, 2500: 2, 5000: 3}
@@ -126,6 +127,15 @@ class RegistrationConfig:
     # a scored inlier's normal (rotated) must lie within this angle of its target point's, signs included (both face
     # their sensors); 0 = off, distance only (verify.select_hypothesis)
     hypothesis_normal_angle_deg: float = 0.0
+    # free space (verify.FreeSpace): a candidate loses this many inliers per target point it puts in front of what
+    # the source saw along its camera rays (nearer than the source's nearest range in that direction, less a margin
+    # of free_space_margin_factor x voxel + free_space_margin_ratio x range); 0 = off. "refined" applies it to the
+    # refined candidates' choice, "both" to the coarse ranking too
+    free_space_weight: float = 0.0
+    free_space_stages: FreeSpaceStages = "refined"
+    free_space_margin_factor: float = 2.0
+    free_space_margin_ratio: float = 0.1
+    free_space_bin_deg: float = 1.0  # the source's view in angular bins of this size
     refine_hypotheses: int = 3  # the best coarse candidates each refined (GO / LOGO), the best result kept
     select_after_bias: bool = False  # each refined candidate gets its depth-bias fit before the choice (else the winner)
     # feature-coupled target set L~ (see pipeline module docstring)

@@ -26,7 +26,7 @@ from .geometry import ArrayLike, to_o3d
 from .matching import mutual_topk
 from .refine import RefineResult, fitness_of, refine, refine_depth_bias
 from .sampling import coarser, filter_source, sample_for
-from .verify import scoring_source, select_hypothesis
+from .verify import free_space_for, scoring_source, select_hypothesis
 
 log = logging.getLogger(__name__)
 
@@ -126,8 +126,9 @@ def register(
     t = time.perf_counter()
     multi = cfg.coarse_method == "multi"
     split = matched if len(matched) > 1 and cfg.hybrid_pooling != "matches" else None
+    coarse_free = free_space_for(K_f, L_f, ff_cfg) if multi and cfg.free_space_stages == "both" else None
     coarse = estimate_coarse(src_m, dst_m, ff_cfg, scoring_source(K_f, ff_cfg, cfg.coarse_score) if multi else None,
-                             L_f if multi else None, split)
+                             L_f if multi else None, split, coarse_free)
     timings["coarse"] = time.perf_counter() - t
     per = len(matched) if split and cfg.hybrid_pooling == "each" else 1  # "each": every backend's best refined
     hyps = coarse.hypotheses[: max(1, cfg.refine_hypotheses) * per] if cfg.refine != "none" else [coarse.transformation]
@@ -145,7 +146,7 @@ def register(
         outcomes = [refine_depth_bias(K, L, o, cfg) for o in outcomes]
         timings["depth_bias"] = time.perf_counter() - t_bias
     if len(outcomes) > 1:  # each coarse hypothesis refined; the best on the same score as the hypotheses
-        best = _best_outcome(score_K, L, outcomes, cfg)
+        best = _best_outcome(K, score_K, L, outcomes, cfg)
     refined, L_tilde = outcomes[best], couplings[best]
     timings["refine"] = time.perf_counter() - t - timings.get("depth_bias", 0.0)
     if not biased:
@@ -159,15 +160,17 @@ def register(
     return result
 
 
-def _best_outcome(score_K: Cloud, L: Cloud, outcomes: list[RefineResult], cfg: RegistrationConfig) -> int:
-    """Index of the refined outcome with the best score of score_K (each corrected by its own depth bias) on L."""
+def _best_outcome(K: Cloud, score_K: Cloud, L: Cloud, outcomes: list[RefineResult], cfg: RegistrationConfig) -> int:
+    """Index of the refined outcome with the best score of score_K (each corrected by its own depth bias) on L,
+    with the free-space term of K's view when free_space_weight > 0."""
     distance = cfg.fitness_distance_factor * cfg.voxel_size
+    free = free_space_for(K, L, cfg)
     if not any(o.depth_bias for o in outcomes):
         return select_hypothesis(score_K, L, [o.transformation for o in outcomes], distance,
-                                 cfg.hypothesis_normal_angle_deg)[0]
+                                 cfg.hypothesis_normal_angle_deg, free)[0]
     scores = [select_hypothesis(Cloud(corrected(score_K.points, score_K.sensor(), o.depth_bias), score_K.normals,
                                       score_K.viewpoint), L, [o.transformation], distance,
-                                cfg.hypothesis_normal_angle_deg)[1][0] for o in outcomes]
+                                cfg.hypothesis_normal_angle_deg, free)[1][0] for o in outcomes]
     return int(np.argmax(scores))
 
 

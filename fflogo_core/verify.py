@@ -8,6 +8,7 @@ the source points off its dominant plane (cars, facades, poles, vegetation; furn
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
@@ -53,12 +54,14 @@ def scoring_source(cloud: Cloud, config: "RegistrationConfig", kind: str | None 
 
 
 def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray], distance: float,
-                      max_normal_angle_deg: float = 0.0) -> tuple[int, list[float]]:
+                      max_normal_angle_deg: float = 0.0, free_space: "FreeSpace | None" = None
+                      ) -> tuple[int, list[float]]:
     """Index of the candidate with the highest global fitness of source against target (first on ties), and all scores.
 
     With max_normal_angle_deg > 0 an inlier also needs its rotated normal within that angle of its nearest target
     point's normal, signs included (both clouds' normals face their own sensors): a pose that lays a facade onto
-    the back of another, or a car's side onto the road's edge, no longer scores them."""
+    the back of another, or a car's side onto the road's edge, no longer scores them. With free_space, each
+    candidate loses its weighted count of target points in the source's free space (FreeSpace), per source point."""
     if not candidates:
         raise ValueError("hypothesis selection needs at least one candidate")
     if len(target.points) == 0 or len(source.points) == 0:
@@ -71,5 +74,93 @@ def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray]
         inlier = dist[:, 0] < distance  # strict, as evaluate_registration's radius search
         if min_dot is not None:
             inlier &= np.einsum("ij,ij->i", source.normals @ T[:3, :3].T, target.normals[idx[:, 0]]) >= min_dot
-        scores.append(float(inlier.mean()))
+        penalty = free_space.penalty(T, len(source.points)) if free_space is not None else 0.0
+        scores.append(float(inlier.mean()) - penalty)
     return int(np.argmax(scores)), scores
+
+
+def _view_frame(rays: np.ndarray) -> np.ndarray:
+    """Rows: two axes across the view and its mean viewing direction (the source's rays from its sensor)."""
+    forward = rays.mean(axis=0)
+    forward /= max(float(np.linalg.norm(forward)), 1e-12)
+    side = np.cross(forward, [1.0, 0.0, 0.0] if abs(forward[0]) < 0.9 else [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    return np.stack([side, np.cross(forward, side), forward])
+
+
+def _view_bins(rays: np.ndarray, frame: np.ndarray, bin_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(bin column, bin row, in-view mask) of rays in the view frame: angular bins of bin_rad, front half-space."""
+    local = rays @ frame.T
+    ahead = local[:, 2] > 1e-6
+    z = np.where(ahead, local[:, 2], 1.0)
+    return (np.floor(np.arctan2(local[:, 0], z) / bin_rad).astype(np.int64),
+            np.floor(np.arctan2(local[:, 1], z) / bin_rad).astype(np.int64), ahead)
+
+
+class FreeSpaceView:
+    """The source's view from its sensor as angular bins, each holding the nearest source range seen in it.
+
+    Stereo saw along each bin up to that range: target points (moved into the source frame by a candidate pose)
+    clearly in front of it, in a bin whose 3 x 3 neighbourhood the source covers, contradict the pose."""
+
+    SPAN = 1 << 20  # bin-key stride (bins are within +-pi / bin_rad of the centre)
+
+    def __init__(self, source: Cloud, bin_deg: float = 1.0) -> None:
+        self.viewpoint = source.sensor()
+        rays = source.points - self.viewpoint
+        self.bin_rad = np.radians(bin_deg)
+        self.frame = _view_frame(rays)
+        col, row, ahead = _view_bins(rays, self.frame, self.bin_rad)
+        keys = col[ahead] * self.SPAN + row[ahead]
+        r = np.linalg.norm(rays[ahead], axis=1)
+        order = np.lexsort((r, keys))
+        keys, r = keys[order], r[order]
+        first = np.r_[True, keys[1:] != keys[:-1]]
+        self.keys, self.nearest = keys[first], r[first]  # sorted keys, nearest range per key
+
+    def _lookup(self, keys: np.ndarray) -> np.ndarray:
+        """Nearest source range of each key's bin (inf where the source has no point)."""
+        pos = np.clip(np.searchsorted(self.keys, keys), 0, max(len(self.keys) - 1, 0))
+        hit = self.keys[pos] == keys if len(self.keys) else np.zeros(len(keys), dtype=bool)
+        return np.where(hit, self.nearest[pos] if len(self.keys) else np.inf, np.inf)
+
+    def violations(self, target_points: np.ndarray, T: np.ndarray, margin: float, margin_ratio: float) -> int:
+        """Target points that T^-1 puts in the source's view nearer than r_near (1 - margin_ratio) - margin, where
+        r_near is the nearest source range over the point's bin and its 8 neighbours (the bin itself covered)."""
+        rays = transform_points(np.linalg.inv(T), target_points) - self.viewpoint
+        col, row, ahead = _view_bins(rays, self.frame, self.bin_rad)
+        col, row, rays = col[ahead], row[ahead], rays[ahead]
+        centre = self._lookup(col * self.SPAN + row)
+        covered = np.isfinite(centre)
+        col, row, rays, near = col[covered], row[covered], rays[covered], centre[covered]
+        for dc in (-1, 0, 1):
+            for dr in (-1, 0, 1):
+                if dc or dr:
+                    near = np.minimum(near, self._lookup((col + dc) * self.SPAN + row + dr))
+        r = np.linalg.norm(rays, axis=1)
+        return int(np.count_nonzero((r < near * (1.0 - margin_ratio) - margin) & (r > margin)))
+
+
+@dataclass
+class FreeSpace:
+    """The free-space term of select_hypothesis: the source's view, the target's points, margins and weight."""
+
+    view: FreeSpaceView
+    target_points: np.ndarray
+    margin: float  # m: a target point must be this much (plus margin_ratio of the range) in front of the surface
+    margin_ratio: float
+    weight: float  # one violation costs weight inliers
+
+    def penalty(self, T: np.ndarray, num_source: int) -> float:
+        """weight x violations of T, per source point (the unit of the inlier share)."""
+        return self.weight * self.view.violations(self.target_points, T, self.margin, self.margin_ratio) / max(
+            num_source, 1)
+
+
+def free_space_for(source: Cloud, target: Cloud, config: "RegistrationConfig") -> FreeSpace | None:  # noqa: F821
+    """The FreeSpace check of source's view against target at config's scale; None when free_space_weight is 0."""
+    if config.free_space_weight <= 0.0 or len(source.points) == 0:
+        return None
+    return FreeSpace(FreeSpaceView(source, config.free_space_bin_deg), target.points,
+                     config.free_space_margin_factor * config.voxel_size, config.free_space_margin_ratio,
+                     config.free_space_weight)

@@ -12,7 +12,8 @@ from fflogo_core.features import backend_kinds
 from fflogo_core.features.base import Cloud
 from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
 from fflogo_core.sampling import isopycnic_sample
-from fflogo_core.verify import off_plane_mask, scoring_source, select_hypothesis, structure_cloud
+from fflogo_core.verify import (FreeSpace, FreeSpaceView, free_space_for, off_plane_mask, scoring_source,
+                                select_hypothesis, structure_cloud)
 from scipy.spatial.transform import Rotation
 from test_reg_helpers import scene_pair
 
@@ -91,11 +92,11 @@ def test_register_hands_each_backends_matches_to_the_coarse_stage(monkeypatch) -
 
     seen: list[object] = []
 
-    def spy(src, dst, cfg, score_source=None, score_target=None, match_sets=None):
+    def spy(src, dst, cfg, score_source=None, score_target=None, match_sets=None, free_space=None):
         seen.append(match_sets)
         if match_sets is not None:
             assert sum(len(s) for s, _ in match_sets) == len(src)
-        return estimate_coarse(src, dst, cfg, score_source, score_target, match_sets)
+        return estimate_coarse(src, dst, cfg, score_source, score_target, match_sets, free_space)
 
     monkeypatch.setattr(pipeline, "estimate_coarse", spy)
     source, target, T = scene_pair(3, max_angle_deg=60.0)
@@ -105,6 +106,37 @@ def test_register_hands_each_backends_matches_to_the_coarse_stage(monkeypatch) -
     assert re < 5.0 and te < 0.1
     register(source, target, RegistrationConfig(features="hybrid", refine="none"))
     assert seen[-1] is None
+
+
+def test_register_hands_the_free_space_term_to_the_stages_asked(monkeypatch) -> None:
+    """free_space_stages='both' gives the coarse stage a FreeSpace of the FF-grid clouds, 'refined' none; either way
+    the refined candidates' choice runs with it and a planted pair is still recovered."""
+    import fflogo_core.pipeline as pipeline
+
+    seen: list[object] = []
+    chosen: list[object] = []
+    real_free_space_for = pipeline.free_space_for
+
+    def spy(src, dst, cfg, score_source=None, score_target=None, match_sets=None, free_space=None):
+        seen.append(free_space)
+        return estimate_coarse(src, dst, cfg, score_source, score_target, match_sets, free_space)
+
+    def spy_free(source, target, cfg):
+        out = real_free_space_for(source, target, cfg)
+        chosen.append((cfg.voxel_size, out))
+        return out
+
+    monkeypatch.setattr(pipeline, "estimate_coarse", spy)
+    monkeypatch.setattr(pipeline, "free_space_for", spy_free)
+    source, target, T = scene_pair(3, max_angle_deg=60.0)
+    for stages in ("both", "refined"):
+        chosen.clear()
+        cfg = RegistrationConfig(free_space_weight=1.0, free_space_stages=stages)
+        res = register(source, target, cfg)
+        assert isinstance(seen[-1], FreeSpace) == (stages == "both")
+        assert chosen[-1][0] == cfg.voxel_size and isinstance(chosen[-1][1], FreeSpace)  # the refined choice's
+        re, te = registration_errors(res.transformation, T)
+        assert re < 5.0 and te < 0.1
 
 
 def test_distinct_merges_near_duplicates() -> None:
@@ -242,3 +274,36 @@ def test_coarse_polish_pulls_a_near_pose_into_its_basin() -> None:
     capped = polish_candidates([near], K, L, RegistrationConfig(voxel_size=0.25, coarse_polish_iterations=15,
                                                                 coarse_polish_max_shift=0.1))
     assert np.array_equal(capped[0], near)
+
+
+def test_free_space_counts_target_points_in_front_of_what_the_camera_saw() -> None:
+    """A camera at the origin sees a wall 8 m ahead: under the truth the target wall is no violation; a pose that puts
+    the target 3 m nearer puts every wall point it brings into the view in the camera's free space; a post in front counts, one behind not."""
+    rng = np.random.default_rng(6)
+    wall = np.column_stack([rng.uniform(-4, 4, 3000), rng.uniform(-2, 2, 3000), np.full(3000, 8.0)])
+    view = FreeSpaceView(Cloud(wall, np.tile([0.0, 0.0, -1.0], (len(wall), 1))), bin_deg=1.0)
+    assert view.violations(wall, np.eye(4), 0.3, 0.05) == 0
+    nearer = make_transform(np.eye(3), (0.0, 0.0, 3.0))  # source -> target: the target is 3 m farther along z
+    seen = np.count_nonzero((np.abs(wall[:, 0]) < 4 * 5 / 8) & (np.abs(wall[:, 1]) < 2 * 5 / 8))  # at 5 m, in view
+    assert 0.8 * seen < view.violations(wall, nearer, 0.3, 0.05) <= seen
+    posts = np.array([[0.5, 0.0, 4.0], [0.5, 0.0, 12.0], [30.0, 0.0, -5.0]])  # in front, behind, outside the view
+    assert view.violations(posts, np.eye(4), 0.3, 0.05) == 1
+
+
+def test_free_space_term_prefers_the_pose_that_leaves_the_cameras_view_empty() -> None:
+    """Two identical walls 20 m apart; the one on the right has a post 4 m in front of it. Both poses lay the seen
+    wall on a wall (same fitness: the first is kept), but on the right one the camera would have seen the post."""
+    rng = np.random.default_rng(7)
+    wall = np.column_stack([rng.uniform(-4, 4, 2000), rng.uniform(-2, 2, 2000), np.full(2000, 8.0)])
+    post = np.column_stack([rng.uniform(19.8, 20.2, 200), rng.uniform(-0.8, 0.8, 200), rng.uniform(3.8, 4.2, 200)])
+    world = np.vstack([wall, wall + [20.0, 0.0, 0.0], post])
+    K = Cloud(wall, np.tile([0.0, 0.0, -1.0], (len(wall), 1)))
+    L = Cloud(world, np.tile([0.0, 0.0, -1.0], (len(world), 1)))
+    right = make_transform(np.eye(3), (20.0, 0.0, 0.0))
+    best, scores = select_hypothesis(K, L, [right, np.eye(4)], 0.1)
+    assert best == 0 and scores[0] == scores[1]
+    cfg = RegistrationConfig(voxel_size=0.1, free_space_weight=1.0)
+    free = free_space_for(K, L, cfg)
+    assert free_space_for(K, L, RegistrationConfig(voxel_size=0.1)) is None  # weight 0: off
+    best, scores = select_hypothesis(K, L, [right, np.eye(4)], 0.1, free_space=free)
+    assert best == 1 and scores[1] == 1.0 and scores[0] < 1.0 - 0.5 * len(post) / len(wall)
