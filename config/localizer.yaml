@@ -169,7 +169,7 @@ fflogo_localizer:
       hypothesis_distance_factor: 2.0  # RegistrationConfig.hypothesis_distance_factor (see its comment in fflogo_core)
       plane_distance_factor: 1.0  # RegistrationConfig.plane_distance_factor (see its comment in fflogo_core)
       hypothesis_normal_angle_deg: 0.0  # RegistrationConfig.hypothesis_normal_angle_deg (see its comment in fflogo_core)
-      free_space_weight: 0.0  # RegistrationConfig.free_space_weight (see its comment in fflogo_core)
+      free_space_weight: 1.0  # RegistrationConfig.free_space_weight (see its comment in fflogo_core)
       free_space_stages: "refined"  # RegistrationConfig.free_space_stages (see its comment in fflogo_core)
       free_space_margin_factor: 2.0  # RegistrationConfig.free_space_margin_factor (see its comment in fflogo_core)
       free_space_margin_ratio: 0.1  # RegistrationConfig.free_space_margin_ratio (see its comment in fflogo_core)

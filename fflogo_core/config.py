@@ -130,8 +130,9 @@ class RegistrationConfig:
     # free space (verify.FreeSpace): a candidate loses this many inliers per target point it puts in front of what
     # the source saw along its camera rays (nearer than the source's nearest range in that direction, less a margin
     # of free_space_margin_factor x voxel + free_space_margin_ratio x range); 0 = off. "refined" applies it to the
-    # refined candidates' choice, "both" to the coarse ranking too
-    free_space_weight: float = 0.0
+    # refined candidates' choice, "both" to the coarse ranking too. 1.0 chosen on KITTI-SL: +1 pair with one bench
+    # seed, +0 with another, none lost; the simulated pairs and the 3DMatch pair unchanged (BENCHMARKS.md)
+    free_space_weight: float = 1.0
     free_space_stages: FreeSpaceStages = "refined"
     free_space_margin_factor: float = 2.0
     free_space_margin_ratio: float = 0.1

@@ -304,6 +304,6 @@ def test_free_space_term_prefers_the_pose_that_leaves_the_cameras_view_empty() -
     assert best == 0 and scores[0] == scores[1]
     cfg = RegistrationConfig(voxel_size=0.1, free_space_weight=1.0)
     free = free_space_for(K, L, cfg)
-    assert free_space_for(K, L, RegistrationConfig(voxel_size=0.1)) is None  # weight 0: off
+    assert free_space_for(K, L, RegistrationConfig(voxel_size=0.1, free_space_weight=0.0)) is None  # 0: off
     best, scores = select_hypothesis(K, L, [right, np.eye(4)], 0.1, free_space=free)
     assert best == 1 and scores[1] == 1.0 and scores[0] < 1.0 - 0.5 * len(post) / len(wall)
