@@ -14,7 +14,7 @@ import numpy as np
 import open3d as o3d
 
 from .features.base import Cloud
-from .geometry import KnnIndex, to_o3d, transform_points
+from .geometry import KnnIndex, invert, to_o3d, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +127,7 @@ class FreeSpaceView:
     def violations(self, target_points: np.ndarray, T: np.ndarray, margin: float, margin_ratio: float) -> int:
         """Target points that T^-1 puts in the source's view nearer than r_near (1 - margin_ratio) - margin, where
         r_near is the nearest source range over the point's bin and its 8 neighbours (the bin itself covered)."""
-        rays = transform_points(np.linalg.inv(T), target_points) - self.viewpoint
+        rays = transform_points(invert(T), target_points) - self.viewpoint
         col, row, ahead = _view_bins(rays, self.frame, self.bin_rad)
         col, row, rays = col[ahead], row[ahead], rays[ahead]
         centre = self._lookup(col * self.SPAN + row)
