@@ -125,5 +125,5 @@ def test_outcomes_are_scored_as_corrected_by_their_own_depth_bias() -> None:
     K, L = Cloud(source, normals, np.zeros(3)), Cloud(truth, normals)
     cfg = RegistrationConfig(voxel_size=0.3)
     plain, biased = RefineResult(np.eye(4), "go"), RefineResult(np.eye(4), "go+bias", depth_bias=kappa)
-    assert _best_outcome(K, L, [plain, biased], cfg) == 1
-    assert _best_outcome(K, L, [plain, RefineResult(np.eye(4), "go")], cfg) == 0
+    assert _best_outcome(K, K, L, [plain, biased], cfg) == 1
+    assert _best_outcome(K, K, L, [plain, RefineResult(np.eye(4), "go")], cfg) == 0
