@@ -200,8 +200,13 @@ class RegistrationConfig:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        """Reject a choice field set to a value it does not allow."""
+        """Reject a choice field set to a value it does not allow, and free-space settings out of range."""
         check_choices(self)
+        if not self.free_space_bin_deg > 0.0:
+            raise ValueError(f"RegistrationConfig.free_space_bin_deg must be > 0, got {self.free_space_bin_deg!r}")
+        for name in ("free_space_weight", "free_space_margin_factor", "free_space_margin_ratio"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"RegistrationConfig.{name} must be >= 0, got {getattr(self, name)!r}")
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "RegistrationConfig":

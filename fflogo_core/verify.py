@@ -81,7 +81,7 @@ def select_hypothesis(source: Cloud, target: Cloud, candidates: list[np.ndarray]
 
 def _view_frame(rays: np.ndarray) -> np.ndarray:
     """Rows: two axes across the view and its mean viewing direction (the source's rays from its sensor)."""
-    forward = rays.mean(axis=0)
+    forward = rays.mean(axis=0) if len(rays) else np.array([0.0, 0.0, 1.0])
     forward /= max(float(np.linalg.norm(forward)), 1e-12)
     side = np.cross(forward, [1.0, 0.0, 0.0] if abs(forward[0]) < 0.9 else [0.0, 1.0, 0.0])
     side /= np.linalg.norm(side)
@@ -103,26 +103,33 @@ class FreeSpaceView:
     Stereo saw along each bin up to that range: target points (moved into the source frame by a candidate pose)
     clearly in front of it, in a bin whose 3 x 3 neighbourhood the source covers, contradict the pose."""
 
-    SPAN = 1 << 20  # bin-key stride (bins are within +-pi / bin_rad of the centre)
-
     def __init__(self, source: Cloud, bin_deg: float = 1.0) -> None:
+        if not bin_deg > 0.0:
+            raise ValueError(f"free-space bins must be > 0 deg, got {bin_deg!r}")
         self.viewpoint = source.sensor()
         rays = source.points - self.viewpoint
         self.bin_rad = np.radians(bin_deg)
+        self.half = int(np.ceil(0.5 * np.pi / self.bin_rad)) + 2  # rows of the front half-space, neighbours included
         self.frame = _view_frame(rays)
         col, row, ahead = _view_bins(rays, self.frame, self.bin_rad)
-        keys = col[ahead] * self.SPAN + row[ahead]
+        keys = self._key(col[ahead], row[ahead])
         r = np.linalg.norm(rays[ahead], axis=1)
         order = np.lexsort((r, keys))
         keys, r = keys[order], r[order]
-        first = np.r_[True, keys[1:] != keys[:-1]]
+        first = np.ones(len(keys), dtype=bool)
+        first[1:] = keys[1:] != keys[:-1]
         self.keys, self.nearest = keys[first], r[first]  # sorted keys, nearest range per key
+
+    def _key(self, col: np.ndarray, row: np.ndarray) -> np.ndarray:
+        """One int64 key per (column, row) bin."""
+        return col * (2 * self.half + 1) + row + self.half
 
     def _lookup(self, keys: np.ndarray) -> np.ndarray:
         """Nearest source range of each key's bin (inf where the source has no point)."""
-        pos = np.clip(np.searchsorted(self.keys, keys), 0, max(len(self.keys) - 1, 0))
-        hit = self.keys[pos] == keys if len(self.keys) else np.zeros(len(keys), dtype=bool)
-        return np.where(hit, self.nearest[pos] if len(self.keys) else np.inf, np.inf)
+        if len(self.keys) == 0:
+            return np.full(len(keys), np.inf)
+        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        return np.where(self.keys[pos] == keys, self.nearest[pos], np.inf)
 
     def violations(self, target_points: np.ndarray, T: np.ndarray, margin: float, margin_ratio: float) -> int:
         """Target points that T^-1 puts in the source's view nearer than r_near (1 - margin_ratio) - margin, where
@@ -130,13 +137,13 @@ class FreeSpaceView:
         rays = transform_points(invert(T), target_points) - self.viewpoint
         col, row, ahead = _view_bins(rays, self.frame, self.bin_rad)
         col, row, rays = col[ahead], row[ahead], rays[ahead]
-        centre = self._lookup(col * self.SPAN + row)
+        centre = self._lookup(self._key(col, row))
         covered = np.isfinite(centre)
         col, row, rays, near = col[covered], row[covered], rays[covered], centre[covered]
         for dc in (-1, 0, 1):
             for dr in (-1, 0, 1):
                 if dc or dr:
-                    near = np.minimum(near, self._lookup((col + dc) * self.SPAN + row + dr))
+                    near = np.minimum(near, self._lookup(self._key(col + dc, row + dr)))
         r = np.linalg.norm(rays, axis=1)
         return int(np.count_nonzero((r < near * (1.0 - margin_ratio) - margin) & (r > margin)))
 

@@ -307,3 +307,13 @@ def test_free_space_term_prefers_the_pose_that_leaves_the_cameras_view_empty() -
     assert free_space_for(K, L, RegistrationConfig(voxel_size=0.1, free_space_weight=0.0)) is None  # 0: off
     best, scores = select_hypothesis(K, L, [right, np.eye(4)], 0.1, free_space=free)
     assert best == 1 and scores[1] == 1.0 and scores[0] < 1.0 - 0.5 * len(post) / len(wall)
+
+
+def test_free_space_settings_out_of_range_are_refused() -> None:
+    """A zero bin size or a negative weight or margin is a clear ValueError at construction, not a bad score later."""
+    for field_value in ({"free_space_bin_deg": 0.0}, {"free_space_weight": -1.0}, {"free_space_margin_ratio": -0.1},
+                        {"free_space_margin_factor": float("nan")}):
+        with pytest.raises(ValueError, match=next(iter(field_value))):
+            RegistrationConfig(**field_value)
+    empty = FreeSpaceView(Cloud(np.zeros((0, 3)), np.zeros((0, 3))))
+    assert empty.violations(np.array([[0.0, 0.0, 5.0]]), np.eye(4), 0.1, 0.1) == 0
