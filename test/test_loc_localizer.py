@@ -213,15 +213,29 @@ def test_catch_up_after_a_gap_runs_the_full_tracking_path(localizer_factory, sce
 
 @pytest.mark.slow
 def test_sudden_input_jumps_never_accept_an_alias(analytic_demo: Path) -> None:
-    """The demo's frames, with the input jumping 1.9 m (and turning) every 14 frames, as if the robot were carried
-    (fflogo_core.localization.jumps): no accepted pose is more than 0.3 m off the moved truth, and tracking resumes
-    after each jump. (Before fallback_fitness_ratio the 'ff' fallback accepted a rotated alias near the old pose at
-    0.80 of the usual fitness after the second jump, and tracking stayed on it, up to 5 m off.)"""
+    """The demo's frames, with the input moved rigidly 1.9 m (and turned) every 14 frames, as a fuzzer would
+    (fflogo_core.localization.jumps): no accepted pose is more than 0.3 m off the moved truth. (Before
+    fallback_fitness_ratio the 'ff' fallback accepted a rotated alias near the old pose at 0.80 of the usual fitness
+    after the second jump, and tracking stayed on it, up to 5 m off.) A rigidly moved frame keeps the old camera's
+    occlusions, so the free-space term may leave it unplaced; it must never place it wrongly."""
     from fflogo_core.localization.bench import read_drive
     from fflogo_core.localization.jumps import run_jumps
 
     drive = read_drive(analytic_demo / "demo", max_frames=60)  # the analytic demo: see BENCHMARKS, stereo realism
     run = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor), seed=0)
+    assert not run.wrong and run.worst < 0.3, run.wrong
+    assert run.accepted_after_jump.get(0, 0) >= 5 and run.accepted_after_jump.get(3, 0) >= 5, run.accepted_after_jump
+
+
+def test_the_track_resumes_after_each_kidnap(analytic_demo: Path) -> None:
+    """Every 14 frames the input skips 25 frames of the drive (the robot carried 0.9-2.6 m and turned up to 46 deg,
+    as its camera really saw it): no accepted pose is more than 0.3 m off, and at least 5 frames are placed after
+    each jump."""
+    from fflogo_core.localization.bench import read_drive
+    from fflogo_core.localization.jumps import run_jumps
+
+    drive = read_drive(analytic_demo / "demo", max_frames=160)
+    run = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor), seed=0, splice=25)
     assert not run.wrong and run.worst < 0.3, run.wrong
     assert all(run.accepted_after_jump.get(k, 0) >= 5 for k in range(4)), run.accepted_after_jump
 
@@ -328,3 +342,36 @@ def test_an_ambiguous_search_whose_best_is_the_pending_pose_is_no_miss(localizer
         loc.global_localizer.search = ambiguous
         res = _run(loc, scene, _clear_start(4))
         assert [e.accepted for e, _, _ in res] == [False, False, False, not elsewhere]
+
+
+def _wall_and_post() -> tuple[np.ndarray, np.ndarray]:
+    """A map: a wall at x = 5 m (y -6..6, z 0..2) and a post at x = 2.5, y = 3; the frame: the wall over |y| <= 2 as
+    a camera at base_link's origin sees it."""
+    ys, zs = np.meshgrid(np.arange(-6.0, 6.0, 0.05), np.arange(0.0, 2.0, 0.05))
+    wall = np.stack([np.full(ys.size, 5.0), ys.ravel(), zs.ravel()], axis=1)
+    a, zp = np.meshgrid(np.linspace(0, 2 * np.pi, 24, endpoint=False), np.arange(0.0, 2.0, 0.05))
+    post = np.stack([2.5 + 0.1 * np.cos(a.ravel()), 3.0 + 0.1 * np.sin(a.ravel()), zp.ravel()], axis=1)
+    return np.concatenate([wall, post]), wall[np.abs(wall[:, 1]) <= 2.0]
+
+
+@pytest.mark.parametrize("weight", [0.0, 10.0])
+def test_the_global_ranking_prefers_the_pose_that_leaves_the_cameras_view_empty(weight: float) -> None:
+    """Two hypotheses fit the frame's wall equally: one where the map is empty in front of it, one 3 m along the
+    wall, where the map's post stands between the camera and the wall. Fitness alone calls the place ambiguous; the
+    free-space term picks the empty view and the place is no longer ambiguous."""
+    from fflogo_core.localization.alignment import Alignment
+    from fflogo_core.localization.globalloc import GlobalLocalizer
+    from fflogo_core.localization.map import LocalizationMap
+
+    map_pts, frame_pts = _wall_and_post()
+    cfg = LocalizerConfig(T_base_sensor=np.eye(4), global_free_space_weight=weight, global_confirm_frames=1)
+    gl = GlobalLocalizer(LocalizationMap(map_pts, cfg.map_voxel), cfg, register_fn=None)
+    right, shifted = np.eye(4), xyz_rpy_to_matrix((0.0, 3.0, 0.0), (0.0, 0.0, 0.0))
+    hyps = [Alignment(T, 0.9, 0.01, np.eye(6) * 1e-6, 900, 1.0) for T in (shifted, right)]
+    hyps = gl.with_free_space(frame_pts, hyps)
+    best, _, why = gl._best(hyps)
+    if weight == 0.0:
+        assert best is None and "ambiguous" in why and hyps[0].free_space == 0.0
+    else:
+        assert hyps[1].free_space == 0.0 and hyps[0].free_space > 0.02  # the post's points, per frame point
+        assert best is hyps[1], why

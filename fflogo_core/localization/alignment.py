@@ -27,6 +27,7 @@ class Alignment:
     covariance: np.ndarray
     num_inliers: int
     condition_ratio: float
+    free_space: float = 0.0  # map points put in front of what the camera saw, per frame point (global search only)
 
 
 @dataclass

@@ -11,7 +11,8 @@ With an initial pose, the initial pose itself is a hypothesis and the search is 
 footprint (or around the initial pose) for up to `global_top_k` crops. Every hypothesis is polished by
 coarse-to-fine point-to-plane ICP and scored against the whole map; the best that passes the gate (fitness, RMSE,
 optional tilt prior) wins, unless a distinct runner-up scores within `global_ambiguity_ratio` of it (ambiguous
-place: rejected, tried again on the next frame).
+place: rejected, tried again on the next frame). Ranking and ambiguity read the fitness less
+`global_free_space_weight` x the map points a hypothesis puts in front of what the camera saw (verify.FreeSpaceView).
 """
 from __future__ import annotations
 
@@ -21,7 +22,9 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..geometry import to_o3d
+from ..features.base import Cloud
+from ..geometry import to_o3d, transform_points
+from ..verify import FreeSpaceView
 from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
 from .backend import RegisterFn
 from .config import LocalizerConfig
@@ -119,7 +122,31 @@ class GlobalLocalizer:
         elif ff_frame is not None:
             seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
         hyps = [self.polish(frame, T) for T in seeds]
-        return hyps + self._ff_logo(fine_points, frame, hyps, initial_pose)
+        return self.with_free_space(fine_points, hyps + self._ff_logo(fine_points, frame, hyps, initial_pose))
+
+    def with_free_space(self, fine_points: np.ndarray, hyps: list[Alignment]) -> list[Alignment]:
+        """hyps with their free_space set: map points within frame_max_range of the camera that the pose puts
+        clearly in front of what the frame (fine_points, base_link) saw, per frame point, beyond the fewest any of
+        hyps has (the evidence is relative: a frame whose points do not fit its camera, such as a cloud moved
+        rigidly, costs every hypothesis alike); unchanged when off."""
+        c = self.cfg
+        if c.global_free_space_weight <= 0.0 or len(fine_points) == 0 or not hyps:
+            return hyps
+        reg = c.registration
+        camera = c.T_base_sensor[:3, 3]
+        view = FreeSpaceView(Cloud(fine_points, np.zeros_like(fine_points), camera), reg.free_space_bin_deg)
+        counts = []
+        for h in hyps:
+            near = self.map.crop_indices(transform_points(h.pose, camera[None])[0], c.frame_max_range)
+            counts.append(view.violations(self.map.points[near], h.pose, reg.free_space_margin_factor * c.map_voxel,
+                                          reg.free_space_margin_ratio))
+        for h, n in zip(hyps, counts):
+            h.free_space = (n - min(counts)) / len(fine_points)
+        return hyps
+
+    def ranking(self, h: Alignment) -> float:
+        """What hypotheses are ranked and compared by: fitness less the free-space term."""
+        return h.fitness - self.cfg.global_free_space_weight * h.free_space
 
     def local_hypotheses(self, fine_points: np.ndarray, prediction: np.ndarray, radius: float, count: int) -> list[np.ndarray]:
         """The prediction and the best correlative-search poses within radius of it (all yaws)."""
@@ -193,11 +220,12 @@ class GlobalLocalizer:
         if not ok:
             top = max(range(len(hyps)), key=lambda i: hyps[i].fitness, default=None)
             return None, None, "none passed the gate" + ("" if top is None else f" (best: {verdicts[top].reason})")
-        best = max(ok, key=lambda h: h.fitness)
-        for other in sorted(hyps, key=lambda h: -h.fitness):  # runner-up among all hypotheses, passing or not
+        best = max(ok, key=self.ranking)
+        for other in sorted(hyps, key=lambda h: -self.ranking(h)):  # runner-up among all hypotheses, passing or not
             if other is best or pose_jump(best.pose, other.pose)[0] <= c.global_distinct_distance:
                 continue
-            if other.fitness >= c.global_ambiguity_ratio * best.fitness:
-                return None, best, f"ambiguous: fitness {best.fitness:.3f} vs {other.fitness:.3f} at {pose_jump(best.pose, other.pose)[0]:.2f} m"
+            if self.ranking(other) >= c.global_ambiguity_ratio * self.ranking(best):
+                return None, best, (f"ambiguous: score {self.ranking(best):.3f} vs {self.ranking(other):.3f} at "
+                                    f"{pose_jump(best.pose, other.pose)[0]:.2f} m")
             break
-        return best, best, f"best fitness {best.fitness:.3f}"
+        return best, best, f"best fitness {best.fitness:.3f}, score {self.ranking(best):.3f}"

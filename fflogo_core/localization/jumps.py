@@ -1,9 +1,14 @@
-"""Sudden jumps of the input: a drive's frames, moved every `period` frames as if the robot were carried `distance`
-m in a random direction and turned by a random yaw. The moved frame is exactly what the robot sees at
-T_true @ jump^-1, so every accepted pose can be checked; a localizer must flag, never accept, a look-alike.
+"""Sudden jumps of the input: a drive's frames, every `period` frames either moved as if the robot were carried
+`distance` m in a random direction and turned by a random yaw (`rigid`), or continued from `splice` frames later in
+the drive (`splice`: a kidnap, or frames lost in transit).
 
-    python -m fflogo_core.localization.jumps bags/demo/demo [--seed 0] [--frames N] [--variant NAME:key=value,...]
-        [--per-frame]
+A rigidly moved frame holds the right points for T_true @ jump^-1, but as the old camera saw them: its occlusions
+and free space are the old viewpoint's, so it is hostile input (as a fuzzer sends), where the localizer must flag,
+never accept, a look-alike. A spliced frame is what the camera really saw at its new place. Every accepted pose can
+be checked against the truth either way.
+
+    python -m fflogo_core.localization.jumps bags/demo/demo [--seed 0] [--frames N] [--splice K]
+        [--variant NAME:key=value,...] [--per-frame]
 """
 from __future__ import annotations
 
@@ -33,20 +38,38 @@ class JumpRun:
     lines: list[str] = field(default_factory=list)  # one per frame: status, mode, fitness, error, reason
 
 
-def run_jumps(drive: Drive, config: LocalizerConfig, seed: int = 0, period: int = 14, distance: float = 1.9) -> JumpRun:
-    """Localize the drive's frames with a jump every period frames (the first at period // 2); a frame placed from a
-    global pose that a later search confirmed is scored with that late estimate (Localizer.take_confirmed)."""
-    T_bs, jump, rng, out = drive.T_base_sensor, np.eye(4), np.random.default_rng(seed), JumpRun()
-    jumps = []
-    for i in range(len(drive.frames)):
+def jumped(drive: Drive, seed: int = 0, period: int = 14, distance: float = 1.9,
+           splice: int = 0) -> list[tuple[np.ndarray, float, np.ndarray]]:
+    """(sensor points, stamp, truth T_map_base) per frame with a jump every period frames (the first at period // 2):
+    rigid moves (splice 0) or, with splice > 0, each jump skipping splice frames of the drive (until it ends)."""
+    T_bs, jump, rng, out = drive.T_base_sensor, np.eye(4), np.random.default_rng(seed), []
+    skipped = 0
+    for i, (stamp, points) in enumerate(drive.frames):
         if i % period == period // 2:
-            a, yaw = rng.uniform(0, 2 * np.pi), rng.uniform(-np.pi, np.pi)
-            jump = xyz_rpy_to_matrix((distance * np.cos(a), distance * np.sin(a), 0.0), (0.0, 0.0, yaw)) @ jump
-        jumps.append(jump)
-    moved = ((transform_points(invert(T_bs) @ J @ T_bs, points), stamp, None) for (stamp, points), J in zip(drive.frames, jumps))
-    estimates = localize_in_order(Localizer(drive.map_points, config), moved)
-    for i, (est, (stamp, _), J) in enumerate(zip(estimates, drive.frames, jumps)):
-        truth = drive.truth[round(stamp, 6)] @ invert(J)
+            if splice > 0:
+                skipped += splice
+            else:
+                a, yaw = rng.uniform(0, 2 * np.pi), rng.uniform(-np.pi, np.pi)
+                jump = xyz_rpy_to_matrix((distance * np.cos(a), distance * np.sin(a), 0.0), (0.0, 0.0, yaw)) @ jump
+        if splice > 0:
+            if i + skipped >= len(drive.frames):
+                break
+            src_stamp, src_points = drive.frames[i + skipped]
+            out.append((src_points, stamp, drive.truth[round(src_stamp, 6)]))
+        else:
+            out.append((transform_points(invert(T_bs) @ jump @ T_bs, points), stamp,
+                        drive.truth[round(stamp, 6)] @ invert(jump)))
+    return out
+
+
+def run_jumps(drive: Drive, config: LocalizerConfig, seed: int = 0, period: int = 14, distance: float = 1.9,
+              splice: int = 0) -> JumpRun:
+    """Localize the drive's jumped frames (jumped()); a frame placed from a global pose that a later search confirmed
+    is scored with that late estimate (Localizer.take_confirmed)."""
+    frames = jumped(drive, seed, period, distance, splice)
+    out = JumpRun()
+    estimates = localize_in_order(Localizer(drive.map_points, config), ((p, t, None) for p, t, _ in frames))
+    for i, (est, (_, _, truth)) in enumerate(zip(estimates, frames)):
         te = registration_errors(est.pose, truth)[1] if est.pose is not None else float("nan")
         if "jump_check" in est.timings:
             out.jump_checks.append(est.timings["jump_check"])
@@ -69,21 +92,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the jump directions and turns")
     ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
     ap.add_argument("--period", type=int, default=14, help="frames between jumps")
-    ap.add_argument("--distance", type=float, default=1.9, help="jump length (m)")
+    ap.add_argument("--distance", type=float, default=1.9, help="rigid jump length (m)")
+    ap.add_argument("--splice", type=int, default=0, help="jump by skipping this many frames instead (0: rigid)")
     ap.add_argument("--variant", action="append", default=None, metavar="NAME:KEY=VALUE,...",
                     help="LocalizerConfig variant, repeatable (default: the shipped config)")
     ap.add_argument("--per-frame", action="store_true", help="also print every frame's status, fitness, error, reason")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     drive = read_drive(args.bag, args.frames)
-    print(f"{args.bag}: {len(drive.frames)} frames, a {args.distance} m jump every {args.period}, seed {args.seed}\n")
+    how = f"skipping {args.splice} frames" if args.splice else f"a {args.distance} m rigid move"
+    print(f"{args.bag}: {len(drive.frames)} frames, a jump ({how}) every {args.period}, seed {args.seed}\n")
     print("| variant | accepted | accepted > 0.3 m off | worst accepted error (m) | jump checks (median s) "
           "| wrong frames (mode, error m, fitness) |")
     print("|---|---|---|---|---|---|")
     per_frame = []
     for name, over in [parse_variant(v) for v in (args.variant or ["shipped:"])]:
         r = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor, **over), args.seed, args.period,
-                      args.distance)
+                      args.distance, args.splice)
         wrong = ", ".join(f"{i} ({m}, {te:.2f}, {f:.2f})" for i, m, te, f in r.wrong[:6]) + (" ..." if len(r.wrong) > 6 else "")
         checks = f"{len(r.jump_checks)} ({np.median(r.jump_checks):.2f})" if r.jump_checks else "0"
         print(f"| {name} | {r.accepted} | {len(r.wrong)} | {r.worst:.3f} | {checks} | {wrong} |", flush=True)
