@@ -119,7 +119,7 @@ fflogo_localizer:
       global_ambiguity_ratio: 0.85  # LocalizerConfig.global_ambiguity_ratio (see its comment in fflogo_core)
       global_max_translation_std: 0.05  # LocalizerConfig.global_max_translation_std (see its comment in fflogo_core)
       global_distinct_distance: 0.5  # LocalizerConfig.global_distinct_distance (see its comment in fflogo_core)
-      global_free_space_weight: 20.0  # LocalizerConfig.global_free_space_weight (see its comment in fflogo_core)
+      global_max_free_space: 0.005  # LocalizerConfig.global_max_free_space (see its comment in fflogo_core)
       global_confirm_frames: 2  # a whole-map global pose is accepted once the searches of this many frames in a row agree (1 = off)
       global_confirm_max_misses: 1  # failed searches tolerated in a row between two that agree on the global pose
       global_crop_radius: 10.0  # global localization: radius (m) of each candidate map crop

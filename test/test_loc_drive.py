@@ -72,8 +72,12 @@ def test_an_alias_after_a_jump_of_matcher_stereo_is_flagged(demo: Drive) -> None
     # check finds the true pose fitting better (0.88 against 0.76) within 3 m and flags the frame as ambiguous.
     from fflogo_core.localization.jumps import run_jumps
 
+    # A rigidly moved frame keeps the old camera's occlusions: the global search's free-space veto rejects its true
+    # pose too (never a wrong one), so the relocalization below is checked with the veto off.
     part = Drive(demo.frames[:24], demo.truth, demo.T_base_sensor, demo.map_points)
     run = run_jumps(part, LocalizerConfig(T_base_sensor=part.T_base_sensor), seed=0)
+    assert not run.wrong and run.worst < 0.3, run.wrong
+    run = run_jumps(part, LocalizerConfig(T_base_sensor=part.T_base_sensor, global_max_free_space=None), seed=0)
     assert not run.wrong and run.worst < 0.3, run.wrong
     # the first jump (frame 7) is relocalized and tracked: frame 8's global pose waits for frame 13's search to agree
     # (9-12 are ambiguous, with that pose as their best), then 13-20 are accepted

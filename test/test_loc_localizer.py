@@ -212,19 +212,23 @@ def test_catch_up_after_a_gap_runs_the_full_tracking_path(localizer_factory, sce
 
 
 @pytest.mark.slow
-def test_sudden_input_jumps_never_accept_an_alias(analytic_demo: Path) -> None:
+@pytest.mark.parametrize("veto", ["default", None])
+def test_sudden_input_jumps_never_accept_an_alias(analytic_demo: Path, veto: str | None) -> None:
     """The demo's frames, with the input moved rigidly 1.9 m (and turned) every 14 frames, as a fuzzer would
     (fflogo_core.localization.jumps): no accepted pose is more than 0.3 m off the moved truth. (Before
     fallback_fitness_ratio the 'ff' fallback accepted a rotated alias near the old pose at 0.80 of the usual fitness
     after the second jump, and tracking stayed on it, up to 5 m off.) A rigidly moved frame keeps the old camera's
-    occlusions, so the free-space term may leave it unplaced; it must never place it wrongly."""
+    occlusions, so the free-space veto of the global search rejects its true pose too: with the veto off, the track
+    resumes after every jump."""
     from fflogo_core.localization.bench import read_drive
     from fflogo_core.localization.jumps import run_jumps
 
     drive = read_drive(analytic_demo / "demo", max_frames=60)  # the analytic demo: see BENCHMARKS, stereo realism
-    run = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor), seed=0)
+    over = {} if veto == "default" else {"global_max_free_space": None}
+    run = run_jumps(drive, LocalizerConfig(T_base_sensor=drive.T_base_sensor, **over), seed=0)
     assert not run.wrong and run.worst < 0.3, run.wrong
-    assert run.accepted_after_jump.get(0, 0) >= 5 and run.accepted_after_jump.get(3, 0) >= 5, run.accepted_after_jump
+    if veto is None:
+        assert all(run.accepted_after_jump.get(k, 0) >= 5 for k in range(4)), run.accepted_after_jump
 
 
 def test_the_track_resumes_after_each_kidnap(analytic_demo: Path) -> None:
@@ -354,24 +358,30 @@ def _wall_and_post() -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([wall, post]), wall[np.abs(wall[:, 1]) <= 2.0]
 
 
-@pytest.mark.parametrize("weight", [0.0, 10.0])
-def test_the_global_ranking_prefers_the_pose_that_leaves_the_cameras_view_empty(weight: float) -> None:
-    """Two hypotheses fit the frame's wall equally: one where the map is empty in front of it, one 3 m along the
-    wall, where the map's post stands between the camera and the wall. Fitness alone calls the place ambiguous; the
-    free-space term picks the empty view and the place is no longer ambiguous."""
+@pytest.mark.parametrize("veto", [None, 0.005])
+def test_a_global_pose_that_puts_map_points_in_the_cameras_free_space_is_never_accepted(veto: float | None) -> None:
+    """A frame of a wall, hypotheses of which the best-fitting puts it 3 m along the wall, where the map's post stands
+    between the camera and the wall, and the right one fits less (the right place was missed): fitness alone
+    accepts the look-alike; the veto rejects the search. With the right pose on top, both accept it."""
     from fflogo_core.localization.alignment import Alignment
     from fflogo_core.localization.globalloc import GlobalLocalizer
     from fflogo_core.localization.map import LocalizationMap
 
     map_pts, frame_pts = _wall_and_post()
-    cfg = LocalizerConfig(T_base_sensor=np.eye(4), global_free_space_weight=weight, global_confirm_frames=1)
+    cfg = LocalizerConfig(T_base_sensor=np.eye(4), global_max_free_space=veto)
     gl = GlobalLocalizer(LocalizationMap(map_pts, cfg.map_voxel), cfg, register_fn=None)
     right, shifted = np.eye(4), xyz_rpy_to_matrix((0.0, 3.0, 0.0), (0.0, 0.0, 0.0))
-    hyps = [Alignment(T, 0.9, 0.01, np.eye(6) * 1e-6, 900, 1.0) for T in (shifted, right)]
-    hyps = gl.with_free_space(frame_pts, hyps)
-    best, _, why = gl._best(hyps)
-    if weight == 0.0:
-        assert best is None and "ambiguous" in why and hyps[0].free_space == 0.0
+
+    def search(*fits: tuple[np.ndarray, float]):
+        hyps = [Alignment(T, f, 0.01, np.eye(6) * 1e-6, 900, 1.0) for T, f in fits]
+        return gl._best(gl.with_free_space(frame_pts, hyps)), hyps
+
+    (best, _, why), hyps = search((shifted, 0.9))
+    if veto is None:
+        assert best is hyps[0] and hyps[0].free_space == 0.0  # the look-alike, accepted; nothing measured
     else:
-        assert hyps[1].free_space == 0.0 and hyps[0].free_space > 0.02  # the post's points, per frame point
-        assert best is hyps[1], why
+        assert hyps[0].free_space > 0.02 and best is None and "free space contradicts" in why, why  # the post's points
+    (best, _, why), hyps = search((shifted, 0.9), (right, 0.7))
+    assert (best is hyps[0]) if veto is None else (best is None and hyps[1].free_space == 0.0), why
+    (best, _, why), hyps = search((shifted, 0.7), (right, 0.9))
+    assert best is hyps[1], why

@@ -179,16 +179,15 @@ class LocalizerConfig:
     # (a single wall or slab fits anywhere along itself). Correct poses on the demo: 1-3 mm.
     global_max_translation_std: float = 0.05
     global_distinct_distance: float = 0.5
-    # Free space in the global ranking: a hypothesis loses global_free_space_weight x (map points it puts in front of
-    # what the camera saw, per frame point, beyond the fewest any hypothesis of the search has) from its fitness when
-    # the search ranks hypotheses and compares them for ambiguity (the gate still reads the fitness). The camera saw
-    # nothing along each ray up to its surface; a look-alike place (a room turned 90 deg, the next shelf row) usually
-    # has structure there. Margins and bins are the registration's (free_space_margin_factor x map_voxel,
-    # free_space_margin_ratio, free_space_bin_deg). On the matcher VGA rooms drive the true pose has 0-0.002
-    # violations per frame point, its 90 deg alias 0.008-0.009 at 0.03-0.04 more fitness: weight 20 stops the alias
-    # (BENCHMARKS.md, "Free space in the node's global search"). Not in the jump check: a rigidly moved input keeps
-    # the old camera's occlusions, and there the term favoured a look-alike (test_loc_drive). 0: off.
-    global_free_space_weight: float = 20.0
+    # Free space vetoes global poses: a hypothesis that puts more than this many map points (within frame_max_range of
+    # the camera, per frame point) clearly in front of what the camera saw is never accepted; the camera saw nothing
+    # along each ray up to its surface. Margins and bins are the registration's (free_space_margin_factor x
+    # map_voxel, free_space_margin_ratio, free_space_bin_deg). A vetoed pose still counts as a rival in the ambiguity
+    # test, so the veto only ever turns an acceptance into a rejection (a rigidly moved or fused cloud, whose view is
+    # not its camera's, loses nothing but time). On matcher VGA drives the true pose has 0-0.0017 (24 frames, 3
+    # drives), the rooms drive's 90 deg alias, confirmed by two searches in a row without the veto, 0.008-0.009
+    # (BENCHMARKS.md, "Free space in the node's global search"). None: off.
+    global_max_free_space: float | None = 0.005
     # A global pose found without an initial pose (start-up, after being lost) is accepted only once the searches
     # of this many frames in a row (global_confirm_max_misses failed ones aside) agree on it: within
     # global_distinct_distance plus what max_speed / max_yaw_rate_deg allow between them; frames in between, as the
@@ -229,8 +228,8 @@ class LocalizerConfig:
             raise ValueError(f"global_confirm_frames must be >= 1 (1: off), got {self.global_confirm_frames}")
         if int(self.global_confirm_max_misses) < 0:
             raise ValueError(f"global_confirm_max_misses must be >= 0, got {self.global_confirm_max_misses}")
-        if not float(self.global_free_space_weight) >= 0.0:
-            raise ValueError(f"global_free_space_weight must be >= 0 (0: off), got {self.global_free_space_weight!r}")
+        if self.global_max_free_space is not None and not float(self.global_max_free_space) >= 0.0:
+            raise ValueError(f"global_max_free_space must be >= 0 or None (off), got {self.global_max_free_space!r}")
         if isinstance(self.registration, dict):
             self.registration = RegistrationConfig.from_dict(self.registration)
 

@@ -11,8 +11,9 @@ With an initial pose, the initial pose itself is a hypothesis and the search is 
 footprint (or around the initial pose) for up to `global_top_k` crops. Every hypothesis is polished by
 coarse-to-fine point-to-plane ICP and scored against the whole map; the best that passes the gate (fitness, RMSE,
 optional tilt prior) wins, unless a distinct runner-up scores within `global_ambiguity_ratio` of it (ambiguous
-place: rejected, tried again on the next frame). Ranking and ambiguity read the fitness less
-`global_free_space_weight` x the map points a hypothesis puts in front of what the camera saw (verify.FreeSpaceView).
+place: rejected, tried again on the next frame). A hypothesis that puts more than `global_max_free_space` map points
+(per frame point) in front of what the camera saw (verify.FreeSpaceView) is never accepted; it still counts as a
+rival, so the check can only turn an acceptance into a rejection.
 """
 from __future__ import annotations
 
@@ -125,28 +126,24 @@ class GlobalLocalizer:
         return self.with_free_space(fine_points, hyps + self._ff_logo(fine_points, frame, hyps, initial_pose))
 
     def with_free_space(self, fine_points: np.ndarray, hyps: list[Alignment]) -> list[Alignment]:
-        """hyps with their free_space set: map points within frame_max_range of the camera that the pose puts
-        clearly in front of what the frame (fine_points, base_link) saw, per frame point, beyond the fewest any of
-        hyps has (the evidence is relative: a frame whose points do not fit its camera, such as a cloud moved
-        rigidly, costs every hypothesis alike); unchanged when off."""
+        """hyps with their free_space set: map points within frame_max_range of the camera that the pose puts clearly
+        in front of what the frame (fine_points, base_link) saw, per frame point; unchanged when the veto is off."""
         c = self.cfg
-        if c.global_free_space_weight <= 0.0 or len(fine_points) == 0 or not hyps:
+        if c.global_max_free_space is None or len(fine_points) == 0 or not hyps:
             return hyps
         reg = c.registration
         camera = c.T_base_sensor[:3, 3]
         view = FreeSpaceView(Cloud(fine_points, np.zeros_like(fine_points), camera), reg.free_space_bin_deg)
-        counts = []
         for h in hyps:
             near = self.map.crop_indices(transform_points(h.pose, camera[None])[0], c.frame_max_range)
-            counts.append(view.violations(self.map.points[near], h.pose, reg.free_space_margin_factor * c.map_voxel,
-                                          reg.free_space_margin_ratio))
-        for h, n in zip(hyps, counts):
-            h.free_space = (n - min(counts)) / len(fine_points)
+            h.free_space = view.violations(self.map.points[near], h.pose, reg.free_space_margin_factor * c.map_voxel,
+                                           reg.free_space_margin_ratio) / len(fine_points)
         return hyps
 
-    def ranking(self, h: Alignment) -> float:
-        """What hypotheses are ranked and compared by: fitness less the free-space term."""
-        return h.fitness - self.cfg.global_free_space_weight * h.free_space
+    def contradicted(self, h: Alignment) -> bool:
+        """True when h puts more map points in front of what the camera saw than global_max_free_space allows."""
+        limit = self.cfg.global_max_free_space
+        return limit is not None and h.free_space > limit
 
     def local_hypotheses(self, fine_points: np.ndarray, prediction: np.ndarray, radius: float, count: int) -> list[np.ndarray]:
         """The prediction and the best correlative-search poses within radius of it (all yaws)."""
@@ -220,12 +217,16 @@ class GlobalLocalizer:
         if not ok:
             top = max(range(len(hyps)), key=lambda i: hyps[i].fitness, default=None)
             return None, None, "none passed the gate" + ("" if top is None else f" (best: {verdicts[top].reason})")
-        best = max(ok, key=self.ranking)
-        for other in sorted(hyps, key=lambda h: -self.ranking(h)):  # runner-up among all hypotheses, passing or not
+        clear = [h for h in ok if not self.contradicted(h)]
+        if not clear:
+            top = max(ok, key=lambda h: h.fitness)
+            return None, None, (f"the camera's free space contradicts all {len(ok)} that passed the gate (best: "
+                                f"fitness {top.fitness:.3f}, {top.free_space:.4f} map points in view per frame point)")
+        best = max(clear, key=lambda h: h.fitness)
+        for other in sorted(hyps, key=lambda h: -h.fitness):  # runner-up among all hypotheses, passing or not
             if other is best or pose_jump(best.pose, other.pose)[0] <= c.global_distinct_distance:
                 continue
-            if self.ranking(other) >= c.global_ambiguity_ratio * self.ranking(best):
-                return None, best, (f"ambiguous: score {self.ranking(best):.3f} vs {self.ranking(other):.3f} at "
-                                    f"{pose_jump(best.pose, other.pose)[0]:.2f} m")
+            if other.fitness >= c.global_ambiguity_ratio * best.fitness:
+                return None, best, f"ambiguous: fitness {best.fitness:.3f} vs {other.fitness:.3f} at {pose_jump(best.pose, other.pose)[0]:.2f} m"
             break
-        return best, best, f"best fitness {best.fitness:.3f}, score {self.ranking(best):.3f}"
+        return best, best, f"best fitness {best.fitness:.3f}"
