@@ -374,14 +374,14 @@ def test_a_global_pose_that_puts_map_points_in_the_cameras_free_space_is_never_a
 
     def search(*fits: tuple[np.ndarray, float]):
         hyps = [Alignment(T, f, 0.01, np.eye(6) * 1e-6, 900, 1.0) for T, f in fits]
-        return gl._best(gl.with_free_space(frame_pts, hyps)), hyps
+        return gl._best(hyps, frame_pts), hyps
 
     (best, _, why), hyps = search((shifted, 0.9))
     if veto is None:
         assert best is hyps[0] and hyps[0].free_space == 0.0  # the look-alike, accepted; nothing measured
     else:
         assert hyps[0].free_space > 0.02 and best is None and "free space contradicts" in why, why  # the post's points
-    (best, _, why), hyps = search((shifted, 0.9), (right, 0.7))
-    assert (best is hyps[0]) if veto is None else (best is None and hyps[1].free_space == 0.0), why
+    (best, _, why), hyps = search((shifted, 0.9), (right, 0.7))  # the vetoed look-alike is still a rival
+    assert (best is hyps[0]) if veto is None else (best is None and hyps[1].free_space == 0.0 and "ambiguous" in why), why
     (best, _, why), hyps = search((shifted, 0.7), (right, 0.9))
     assert best is hyps[1], why

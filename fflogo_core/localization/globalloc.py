@@ -107,7 +107,7 @@ class GlobalLocalizer:
                ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, Alignment | None, str]:
         """localize, with the highest-fitness hypothesis that passed the gate even when ambiguous: (accepted, top, account)."""
         hyps = self.hypotheses(fine_points, frame, initial_pose, ff_frame, radius)
-        best, top, why = self._best(hyps)
+        best, top, why = self._best(hyps, fine_points)
         return best, top, f"{len(hyps)} hypotheses: {why}"
 
     def hypotheses(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
@@ -123,27 +123,25 @@ class GlobalLocalizer:
         elif ff_frame is not None:
             seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
         hyps = [self.polish(frame, T) for T in seeds]
-        return self.with_free_space(fine_points, hyps + self._ff_logo(fine_points, frame, hyps, initial_pose))
+        return hyps + self._ff_logo(fine_points, frame, hyps, initial_pose)
 
-    def with_free_space(self, fine_points: np.ndarray, hyps: list[Alignment]) -> list[Alignment]:
-        """hyps with their free_space set: map points within frame_max_range of the camera that the pose puts clearly
-        in front of what the frame (fine_points, base_link) saw, per frame point; unchanged when the veto is off."""
+    def free_space_view(self, fine_points: np.ndarray) -> FreeSpaceView | None:
+        """The frame's view from the camera (fine_points in base_link), or None when the veto is off."""
+        if self.cfg.global_max_free_space is None or len(fine_points) == 0:
+            return None
+        return FreeSpaceView(Cloud(fine_points, np.zeros_like(fine_points), self.cfg.T_base_sensor[:3, 3]),
+                             self.cfg.registration.free_space_bin_deg)
+
+    def contradicted(self, view: FreeSpaceView | None, h: Alignment, num_points: int) -> bool:
+        """True when h puts more than global_max_free_space map points (within frame_max_range of the camera, per
+        frame point) clearly in front of what the camera saw; sets h.free_space."""
         c = self.cfg
-        if c.global_max_free_space is None or len(fine_points) == 0 or not hyps:
-            return hyps
-        reg = c.registration
-        camera = c.T_base_sensor[:3, 3]
-        view = FreeSpaceView(Cloud(fine_points, np.zeros_like(fine_points), camera), reg.free_space_bin_deg)
-        for h in hyps:
-            near = self.map.crop_indices(transform_points(h.pose, camera[None])[0], c.frame_max_range)
-            h.free_space = view.violations(self.map.points[near], h.pose, reg.free_space_margin_factor * c.map_voxel,
-                                           reg.free_space_margin_ratio) / len(fine_points)
-        return hyps
-
-    def contradicted(self, h: Alignment) -> bool:
-        """True when h puts more map points in front of what the camera saw than global_max_free_space allows."""
-        limit = self.cfg.global_max_free_space
-        return limit is not None and h.free_space > limit
+        if view is None:
+            return False
+        near = self.map.crop_indices(transform_points(h.pose, view.viewpoint[None])[0], c.frame_max_range)
+        h.free_space = view.violations(self.map.points[near], h.pose, c.registration.free_space_margin_factor * c.map_voxel,
+                                       c.registration.free_space_margin_ratio) / max(num_points, 1)
+        return h.free_space > c.global_max_free_space
 
     def local_hypotheses(self, fine_points: np.ndarray, prediction: np.ndarray, radius: float, count: int) -> list[np.ndarray]:
         """The prediction and the best correlative-search poses within radius of it (all yaws)."""
@@ -208,8 +206,9 @@ class GlobalLocalizer:
             log.debug("global: FF-LOGO on %d crop points: %.2f s", len(crop), time.perf_counter() - t)
         return out
 
-    def _best(self, hyps: list[Alignment]) -> tuple[Alignment | None, Alignment | None, str]:
-        """Highest-fitness hypothesis that passes the gate and is not ambiguous (or None), the highest that passes the
+    def _best(self, hyps: list[Alignment], fine_points: np.ndarray | None = None) -> tuple[Alignment | None, Alignment | None, str]:
+        """Highest-fitness hypothesis that passes the gate, is not contradicted by the camera's free space (the
+        frame's fine_points; not checked without them) and is not ambiguous (or None), the highest that passes the
         gate (or None), and the reason when none is accepted."""
         c = self.cfg
         verdicts = [gate(self.thresholds, h.fitness, h.inlier_rmse, h.pose, covariance=h.covariance) for h in hyps]
@@ -217,12 +216,14 @@ class GlobalLocalizer:
         if not ok:
             top = max(range(len(hyps)), key=lambda i: hyps[i].fitness, default=None)
             return None, None, "none passed the gate" + ("" if top is None else f" (best: {verdicts[top].reason})")
-        clear = [h for h in ok if not self.contradicted(h)]
-        if not clear:
-            top = max(ok, key=lambda h: h.fitness)
+        view = None if fine_points is None else self.free_space_view(fine_points)
+        n = 0 if fine_points is None else len(fine_points)
+        ranked = sorted(ok, key=lambda h: -h.fitness)
+        best = next((h for h in ranked if not self.contradicted(view, h, n)), None)  # checked best first, until one is clear
+        if best is None:
             return None, None, (f"the camera's free space contradicts all {len(ok)} that passed the gate (best: "
-                                f"fitness {top.fitness:.3f}, {top.free_space:.4f} map points in view per frame point)")
-        best = max(clear, key=lambda h: h.fitness)
+                                f"fitness {ranked[0].fitness:.3f}, {ranked[0].free_space:.4f} map points in view per "
+                                "frame point)")
         for other in sorted(hyps, key=lambda h: -h.fitness):  # runner-up among all hypotheses, passing or not
             if other is best or pose_jump(best.pose, other.pose)[0] <= c.global_distinct_distance:
                 continue
