@@ -184,9 +184,10 @@ class LocalizerConfig:
     # along each ray up to its surface. Margins and bins are the registration's (free_space_margin_factor x
     # map_voxel, free_space_margin_ratio, free_space_bin_deg). A vetoed pose still counts as a rival in the ambiguity
     # test, so the veto only ever turns an acceptance into a rejection (a rigidly moved or fused cloud, whose view is
-    # not its camera's, loses nothing but time). On matcher VGA drives the true pose has 0-0.0017 (24 frames, 3
-    # drives), the rooms drive's 90 deg alias, confirmed by two searches in a row without the veto, 0.008-0.009
-    # (BENCHMARKS.md, "Free space in the node's global search"). None: off.
+    # not its camera's, is not relocalized: its true pose is vetoed too). On matcher VGA drives the true pose has
+    # 0-0.0017 (24 frames, 3 drives), the rooms drive's 90 deg alias, confirmed by two searches in a row without the
+    # veto, 0.008-0.009; real KITTI stereo/LiDAR true poses 0.0005 median, 0.0056 max (BENCHMARKS.md, "Free space in
+    # the node's global search"). None: off.
     global_max_free_space: float | None = 0.005
     # A global pose found without an initial pose (start-up, after being lost) is accepted only once the searches
     # of this many frames in a row (global_confirm_max_misses failed ones aside) agree on it: within
