@@ -40,3 +40,14 @@ def test_real_kitti_true_poses_are_mostly_clear_and_wrong_ones_contradicted(caps
     wrong = np.array([r.wrong for r in rows])
     assert len(rows) == 17 and np.median(true) < 0.002 and np.median(wrong) > 0.01, (true, wrong)
     assert main([str(KITTI), "--voxel", "0.3"]) == 0 and "true pose: median" in capsys.readouterr().out
+
+
+def test_a_missing_folder_is_one_clear_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        main([str(tmp_path / "nowhere"), "--voxel", "0.3"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "no 3DCSR" in err and "Traceback" not in err
+    (tmp_path / "kinect_lidar").mkdir()
+    with pytest.raises(SystemExit) as e:
+        main([str(tmp_path), "--voxel", "0.3"])
+    assert e.value.code == 2 and "error:" in capsys.readouterr().err

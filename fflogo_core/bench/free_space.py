@@ -74,7 +74,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     reg = RegistrationConfig()
     for voxel in args.voxel:
-        rows = measure(args.root, voxel, args.range, reg)
+        try:
+            rows = measure(args.root, voxel, args.range, reg)
+        except (FileNotFoundError, ValueError) as e:
+            ap.exit(2, f"{ap.prog}: error: {e}\n")
+        if not rows:
+            ap.exit(2, f"{ap.prog}: error: no pairs under {args.root}\n")
         print(f"\nvoxel {voxel} m, margin {reg.free_space_margin_factor * voxel:.2f} m + {reg.free_space_margin_ratio:.0%}"
               f", target within {args.range} m of the camera\n")
         print("| pair | source points | true pose | " + " | ".join(n for n, _, _ in WRONG) + " |")
