@@ -176,6 +176,7 @@ fflogo_localizer:
       free_space_margin_ratio: 0.1  # RegistrationConfig.free_space_margin_ratio (see its comment in fflogo_core)
       free_space_bin_deg: 1.0  # RegistrationConfig.free_space_bin_deg (see its comment in fflogo_core)
       refine_hypotheses: 3  # RegistrationConfig.refine_hypotheses (see its comment in fflogo_core)
+      structure_hypotheses: 0  # RegistrationConfig.structure_hypotheses (see its comment in fflogo_core)
       select_after_bias: false  # RegistrationConfig.select_after_bias (see its comment in fflogo_core)
       target_set: "coupled"  # RegistrationConfig.target_set (see its comment in fflogo_core)
       feature_coupled_factor: 3.0  # RegistrationConfig.feature_coupled_factor (see its comment in fflogo_core)

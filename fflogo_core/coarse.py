@@ -10,7 +10,7 @@ import open3d as o3d
 from .features.base import Cloud
 from .geometry import kabsch, rotation_error_deg, to_o3d, transform_points
 from .refine import icp_point_to_plane
-from .verify import FreeSpace, select_hypothesis
+from .verify import FreeSpace, free_space_for, scoring_source, select_hypothesis
 
 log = logging.getLogger(__name__)
 
@@ -201,6 +201,20 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
     order = np.argsort(-np.asarray(scores), kind="stable")
     log.debug("coarse multi: %d hypotheses, best scores %s", len(cands), np.round(np.asarray(scores)[order[:5]], 3))
     return [cands[i] for i in order], [float(scores[i]) for i in order]
+
+
+def structure_ranked(cands: list[np.ndarray], source: Cloud, target: Cloud, config: "RegistrationConfig",  # noqa: F821
+                     limit: int) -> list[np.ndarray]:
+    """The best limit of cands by the structure score of source (off its dominant plane) on target, less the
+    free-space term of source's view (the score refined candidates are chosen on), best first."""
+    if not cands or limit <= 0:
+        return []
+    _, scores = select_hypothesis(scoring_source(source, config, "structure"), target, cands,
+                                  config.hypothesis_distance_factor * config.voxel_size,
+                                  config.hypothesis_normal_angle_deg, free_space_for(source, target, config))
+    order = np.argsort(-np.asarray(scores), kind="stable")[:limit]
+    log.debug("structure-ranked extra hypotheses: scores %s", np.round(np.asarray(scores)[order], 3).tolist())
+    return [cands[i] for i in order]
 
 
 def estimate_coarse(

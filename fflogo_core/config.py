@@ -138,6 +138,10 @@ class RegistrationConfig:
     free_space_margin_ratio: float = 0.1
     free_space_bin_deg: float = 1.0  # the source's view in angular bins of this size
     refine_hypotheses: int = 3  # the best coarse candidates each refined (GO / LOGO), the best result kept
+    # beyond those, the best this many of the other coarse candidates by the structure score with free space (the
+    # refined candidates' own score) are refined too: a street pose that lays the road well but its cars and facades
+    # badly can outrank the truth on plain fitness; 0 = off: on KITTI-SL 1 and 2 each won 2 pairs and lost 2 (BENCHMARKS)
+    structure_hypotheses: int = 0
     select_after_bias: bool = False  # each refined candidate gets its depth-bias fit before the choice (else the winner)
     # feature-coupled target set L~ (see pipeline module docstring)
     target_set: TargetSetKind = "coupled"

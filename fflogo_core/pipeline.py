@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 
-from .coarse import estimate_coarse, inlier_mask
+from .coarse import estimate_coarse, inlier_mask, structure_ranked
 from .config import RegistrationConfig
 from .depth_bias import corrected
 from .features import FeatureBackend, backend_kinds, make_backend
@@ -132,6 +132,8 @@ def register(
     timings["coarse"] = time.perf_counter() - t
     per = len(matched) if split and cfg.hybrid_pooling == "each" else 1  # "each": every backend's best refined
     hyps = coarse.hypotheses[: max(1, cfg.refine_hypotheses) * per] if cfg.refine != "none" else [coarse.transformation]
+    if cfg.refine != "none" and multi and cfg.structure_hypotheses > 0:
+        hyps = hyps + structure_ranked(coarse.hypotheses[len(hyps):], K_f, L_f, ff_cfg, cfg.structure_hypotheses)
     t = time.perf_counter()
     score_K = scoring_source(K, cfg) if len(hyps) > 1 or _logo_selects(cfg) else K
     threshold = ff_cfg.coarse_inlier_factor * ff_cfg.voxel_size

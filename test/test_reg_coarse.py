@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from fflogo_core import RegistrationConfig, register
-from fflogo_core.coarse import distinct, estimate_coarse, inlier_mask, lgr_hypotheses, polish_candidates, refit
+from fflogo_core.coarse import (distinct, estimate_coarse, inlier_mask, lgr_hypotheses, polish_candidates, refit,
+                               structure_ranked)
 from fflogo_core.features import backend_kinds
 from fflogo_core.features.base import Cloud
 from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
@@ -317,3 +318,52 @@ def test_free_space_settings_out_of_range_are_refused() -> None:
             RegistrationConfig(**field_value)
     empty = FreeSpaceView(Cloud(np.zeros((0, 3)), np.zeros((0, 3))))
     assert empty.violations(np.array([[0.0, 0.0, 5.0]]), np.eye(4), 0.1, 0.1) == 0
+
+
+def test_structure_ranked_picks_the_truth_among_ground_aligned_poses() -> None:
+    """Of poses that all keep the street's ground aligned (the truth, it turned 180 deg about the ground normal, it
+    slid 3 m along the street), the structure-ranked extra hypothesis is the truth, wherever it stands in the list,
+    although the map lacks the ground under half the view, so plain fitness prefers the slide."""
+    rng = np.random.default_rng(6)
+    world = _street(rng)
+    view = world[(world[:, 0] > -2) & (world[:, 0] < 12) & (np.abs(world[:, 1]) < 10)]
+    world = world[~((np.abs(world[:, 2]) < 1e-9) & (world[:, 0] > -2) & (world[:, 0] < 5))]  # a map without that ground
+    T = random_rigid(rng, 180.0, 2.0)
+    K = Cloud(transform_points(np.linalg.inv(T), view), np.tile([0.0, 0.0, 1.0], (len(view), 1)))
+    L = Cloud(world, np.tile([0.0, 0.0, 1.0], (len(world), 1)))
+    centre = view.mean(axis=0)
+    flip = make_transform(Rotation.from_euler("z", 180.0, degrees=True).as_matrix(), (0.0, 0.0, 0.0))
+    flip[:3, 3] = centre - flip[:3, :3] @ centre
+    slide = make_transform(np.eye(3), (3.0, 0.0, 0.0))
+    cfg = RegistrationConfig(voxel_size=0.15, free_space_weight=0.0)
+    _, plain = select_hypothesis(K, L, [slide @ T, T], 2 * 0.15)
+    assert plain[0] > plain[1]  # on all of the source, the slide fits better
+    for cands in ([flip @ T, slide @ T, T], [T, slide @ T, flip @ T]):
+        picked = structure_ranked(cands, K, L, cfg, 1)
+        assert len(picked) == 1 and np.allclose(picked[0], T)
+    assert len(structure_ranked([flip @ T, slide @ T, T], K, L, cfg, 2)) == 2
+    assert structure_ranked([T], K, L, cfg, 0) == [] and structure_ranked([], K, L, cfg, 1) == []
+
+
+def test_register_refines_the_structure_ranked_extra_hypotheses(monkeypatch) -> None:
+    """structure_hypotheses=n refines n more coarse candidates than refine_hypotheses alone, and a planted pair is
+    still recovered."""
+    import fflogo_core.pipeline as pipeline
+
+    calls: list[int] = []
+    real_refine = pipeline.refine
+
+    def spy(*args, **kwargs):
+        calls.append(1)
+        return real_refine(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "refine", spy)
+    source, target, T = scene_pair(3, max_angle_deg=60.0)
+    counts = []
+    for extra in (0, 2):
+        calls.clear()
+        res = register(source, target, RegistrationConfig(structure_hypotheses=extra, features="fpfh"))
+        counts.append(len(calls))
+        re, te = registration_errors(res.transformation, T)
+        assert re < 5.0 and te < 0.1
+    assert counts[0] == 3 and counts[1] == 5
