@@ -140,8 +140,13 @@ class RegistrationConfig:
     refine_hypotheses: int = 3  # the best coarse candidates each refined (GO / LOGO), the best result kept
     # beyond those, the best this many of the other coarse candidates by the structure score with free space (the
     # refined candidates' own score) are refined too: a street pose that lays the road well but its cars and facades
-    # badly can outrank the truth on plain fitness; 0 = off: on KITTI-SL 1 and 2 each won 2 pairs and lost 2 (BENCHMARKS)
-    structure_hypotheses: int = 0
+    # badly can outrank the truth on plain fitness; 0 = off. Default 1 together with hypothesis_min_fitness_ratio
+    # 0.5, chosen on KITTI-SL: 64 -> 66 of 68 (57 -> 59 at the paper's thresholds), none lost; the simulated pairs
+    # 151 -> 153 of 200; +0.9 s per pair (BENCHMARKS.md). Alone (ratio 0) it won 2 pairs and lost 2
+    structure_hypotheses: int = 1
+    # a refined candidate whose plain fitness (all of the source) is below this x the best candidate's is not chosen,
+    # however well its structure scores: it leaves the source's dominant plane (the road, the floor) off the map; 0 = off
+    hypothesis_min_fitness_ratio: float = 0.5
     select_after_bias: bool = False  # each refined candidate gets its depth-bias fit before the choice (else the winner)
     # feature-coupled target set L~ (see pipeline module docstring)
     target_set: TargetSetKind = "coupled"

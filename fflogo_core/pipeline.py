@@ -164,15 +164,25 @@ def register(
 
 def _best_outcome(K: Cloud, score_K: Cloud, L: Cloud, outcomes: list[RefineResult], cfg: RegistrationConfig) -> int:
     """Index of the refined outcome with the best score of score_K (each corrected by its own depth bias) on L,
-    with the free-space term of K's view when free_space_weight > 0."""
+    with the free-space term of K's view when free_space_weight > 0, among the outcomes whose plain fitness of all
+    of K is at least hypothesis_min_fitness_ratio x the best one's."""
     distance = cfg.fitness_distance_factor * cfg.voxel_size
     free = free_space_for(K, L, cfg)
     if not any(o.depth_bias for o in outcomes):
-        return select_hypothesis(score_K, L, [o.transformation for o in outcomes], distance,
-                                 cfg.hypothesis_normal_angle_deg, free)[0]
-    scores = [select_hypothesis(Cloud(corrected(score_K.points, score_K.sensor(), o.depth_bias), score_K.normals,
-                                      score_K.viewpoint), L, [o.transformation], distance,
-                                cfg.hypothesis_normal_angle_deg, free)[1][0] for o in outcomes]
+        scores = select_hypothesis(score_K, L, [o.transformation for o in outcomes], distance,
+                                   cfg.hypothesis_normal_angle_deg, free)[1]
+    else:
+        scores = [select_hypothesis(Cloud(corrected(score_K.points, score_K.sensor(), o.depth_bias), score_K.normals,
+                                          score_K.viewpoint), L, [o.transformation], distance,
+                                    cfg.hypothesis_normal_angle_deg, free)[1][0] for o in outcomes]
+    scores = np.asarray(scores, dtype=np.float64)
+    if cfg.hypothesis_min_fitness_ratio > 0.0 and score_K is not K:
+        fitness = np.asarray(select_hypothesis(K, L, [o.transformation for o in outcomes], distance)[1])
+        low = fitness < cfg.hypothesis_min_fitness_ratio * fitness.max()
+        if low.any():
+            log.debug("refined hypotheses %s left out: plain fitness %s", np.flatnonzero(low).tolist(),
+                      np.round(fitness, 3).tolist())
+        scores[low] = -np.inf
     return int(np.argmax(scores))
 
 

@@ -367,3 +367,26 @@ def test_register_refines_the_structure_ranked_extra_hypotheses(monkeypatch) -> 
         re, te = registration_errors(res.transformation, T)
         assert re < 5.0 and te < 0.1
     assert counts[0] == 3 and counts[1] == 5
+
+
+def test_refined_choice_leaves_out_a_pose_that_lifts_the_ground_off_the_map() -> None:
+    """The map holds half the source's box at the truth and a whole copy floating 5 m up over no ground: the copy
+    scores better on structure, but it puts the ground in the air (plain fitness ~0.06 against ~0.97), so with
+    hypothesis_min_fitness_ratio 0.5 the truth is chosen, and without it the copy."""
+    from fflogo_core.pipeline import _best_outcome
+    from fflogo_core.refine import RefineResult
+
+    rng = np.random.default_rng(7)
+    g = np.arange(-5.0, 5.0, 0.1)
+    gx, gy = np.meshgrid(g, g)
+    ground = np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]
+    box = rng.uniform([1.5, 1.5, 0.2], [2.5, 2.5, 1.2], (600, 3))
+    lift = make_transform(np.eye(3), (18.0, 18.0, 5.0))
+    src = np.vstack([ground, box])
+    dst = np.vstack([ground, box[box[:, 0] < 2.0], transform_points(lift, box)])
+    up = np.tile([0.0, 0.0, 1.0], (len(src), 1))
+    K, L = Cloud(src, up), Cloud(dst, np.tile([0.0, 0.0, 1.0], (len(dst), 1)))
+    outcomes = [RefineResult(np.eye(4), "go"), RefineResult(lift, "go")]
+    for ratio, expected in ((0.5, 0), (0.0, 1)):
+        cfg = RegistrationConfig(voxel_size=0.1, free_space_weight=0.0, hypothesis_min_fitness_ratio=ratio)
+        assert _best_outcome(K, scoring_source(K, cfg), L, outcomes, cfg) == expected

@@ -190,7 +190,8 @@ COARSE_ABLATION: dict[str, tuple[str, str, tuple[tuple[str, Any], ...], bool]] =
     "fflogo-ransac": ("logo", "FF+LOGO (default, one RANSAC T_c)", (("coarse_method", "ransac"),), False),
     "fflogo-fitness": ("logo", "FF+LOGO (default, plain-fitness verification)",
                        (("hypothesis_score", "fitness"), ("coarse_score", "fitness")), False),
-    "fflogo-1hyp": ("logo", "FF+LOGO (default, LOGO from T_c only)", (("refine_hypotheses", 1),), False),
+    "fflogo-1hyp": ("logo", "FF+LOGO (default, LOGO from T_c only)",
+                    (("refine_hypotheses", 1), ("structure_hypotheses", 0)), False),
     "fflogo-c1000": ("logo", "FF+LOGO (default, 1000 correspondences)", (("num_correspondences", 1000),), True),
 }
 
