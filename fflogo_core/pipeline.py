@@ -176,7 +176,7 @@ def _best_outcome(K: Cloud, score_K: Cloud, L: Cloud, outcomes: list[RefineResul
                                           score_K.viewpoint), L, [o.transformation], distance,
                                     cfg.hypothesis_normal_angle_deg, free)[1][0] for o in outcomes]
     scores = np.asarray(scores, dtype=np.float64)
-    if cfg.hypothesis_min_fitness_ratio > 0.0 and score_K is not K:
+    if cfg.hypothesis_min_fitness_ratio > 0.0:
         fitness = np.asarray(select_hypothesis(K, L, [o.transformation for o in outcomes], distance)[1])
         low = fitness < cfg.hypothesis_min_fitness_ratio * fitness.max()
         if low.any():

@@ -31,7 +31,12 @@ def variants(kind: str, src: np.ndarray, T: np.ndarray) -> list[tuple[str, np.nd
 
 def main() -> None:
     """Register every variant with each backend named on the command line; print RE / TE and the recall."""
+    if len(sys.argv) < 3:
+        raise SystemExit("usage: threedmatch_variants.py PAIR_FOLDER motions|crops [BACKEND ...]")
     folder, kind, backends = Path(sys.argv[1]), sys.argv[2], sys.argv[3:] or ["auto"]
+    missing = [f for f in ("source.npy", "target.npy", "T_gt.npy") if not (folder / f).is_file()]
+    if missing:
+        raise SystemExit(f"{folder}: missing {', '.join(missing)}")
     src, tgt, T = (np.load(folder / f) for f in ("source.npy", "target.npy", "T_gt.npy"))
     cases = variants(kind, src, T)
     for feats in backends:
