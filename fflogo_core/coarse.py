@@ -8,7 +8,7 @@ import numpy as np
 import open3d as o3d
 
 from .features.base import Cloud
-from .geometry import kabsch, rotation_error_deg, to_o3d, transform_points
+from .geometry import rotation_error_deg, to_o3d, transform_points
 from .refine import icp_point_to_plane
 from .verify import FreeSpace, free_space_for, scoring_source, select_hypothesis
 
@@ -59,18 +59,24 @@ def ransac_coarse(
     return np.asarray(res.transformation, dtype=np.float64).copy()
 
 
-def batched_kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """(B,4,4) least-squares rigid transforms for (B,G,3) groups src -> dst."""
-    mu_s, mu_d = src.mean(axis=1, keepdims=True), dst.mean(axis=1, keepdims=True)
-    H = np.einsum("bgi,bgj->bij", src - mu_s, dst - mu_d)
+def batched_kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """(B,4,4) weighted least-squares rigid transforms for (B,G,3) groups src -> dst (or (G,3) clouds shared by all B
+    weight rows (B,G)); uniform weights by default."""
+    if weights is None:
+        weights = np.ones(src.shape[:2])
+    w = weights / np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+    src = np.broadcast_to(src, w.shape + (3,))
+    dst = np.broadcast_to(dst, w.shape + (3,))
+    mu_s, mu_d = np.einsum("bn,bni->bi", w, src), np.einsum("bn,bni->bi", w, dst)
+    H = np.einsum("bn,bni,bnj->bij", w, src - mu_s[:, None], dst - mu_d[:, None])
     U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("bij,bjk->bik", Vt.transpose(0, 2, 1), U.transpose(0, 2, 1))))
-    D = np.tile(np.eye(3), (len(src), 1, 1))
-    D[:, 2, 2] = d
-    R = np.einsum("bij,bjk,bkl->bil", Vt.transpose(0, 2, 1), D, U.transpose(0, 2, 1))
-    T = np.tile(np.eye(4), (len(src), 1, 1))
+    V, Ut = Vt.transpose(0, 2, 1), U.transpose(0, 2, 1)
+    D = np.tile(np.eye(3), (len(w), 1, 1))
+    D[:, 2, 2] = np.sign(np.linalg.det(V @ Ut))
+    R = V @ D @ Ut
+    T = np.tile(np.eye(4), (len(w), 1, 1))
     T[:, :3, :3] = R
-    T[:, :3, 3] = mu_d[:, 0] - np.einsum("bij,bj->bi", R, mu_s[:, 0])
+    T[:, :3, 3] = mu_d - np.einsum("bij,bj->bi", R, mu_s)
     return T
 
 
@@ -102,13 +108,27 @@ def lgr_hypotheses(src: np.ndarray, dst: np.ndarray, threshold: float, num_seeds
 
 def refit(T: np.ndarray, src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 5) -> np.ndarray:
     """Re-estimate T from the matches it explains, Tukey-like re-weighted Kabsch, a few times."""
+    return refit_batch(np.asarray(T, dtype=np.float64)[None], src, dst, threshold, iterations)[0]
+
+
+def refit_batch(Ts: np.ndarray, src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 5) -> np.ndarray:
+    """refit of each of (B,4,4) hypotheses side by side: one batched weighted Kabsch per iteration; a hypothesis with
+    fewer than 3 matches within threshold stops where it is."""
+    T = np.array(Ts, dtype=np.float64, copy=True)
+    active = np.ones(len(T), dtype=bool)
     for _ in range(iterations):
-        r = np.linalg.norm(transform_points(T, src) - dst, axis=1)
-        inl = r < threshold
-        if inl.sum() < 3:
+        if not active.any():
             break
-        w = (1.0 - (r[inl] / threshold) ** 2) ** 2 + 1e-6
-        T = kabsch(src[inl], dst[inl], w)
+        a = np.flatnonzero(active)
+        r = np.linalg.norm(np.einsum("bij,nj->bni", T[a, :3, :3], src) + T[a, None, :3, 3] - dst[None], axis=2)
+        inl = r < threshold
+        enough = inl.sum(axis=1) >= 3
+        active[a[~enough]] = False
+        a, r, inl = a[enough], r[enough], inl[enough]
+        if not len(a):
+            break
+        w = np.where(inl, (1.0 - (np.minimum(r, threshold) / threshold) ** 2) ** 2 + 1e-6, 0.0)
+        T[a] = batched_kabsch(src, dst, w)
     return T
 
 
@@ -148,7 +168,9 @@ def coarse_candidates(src: np.ndarray, dst: np.ndarray, threshold: float, config
                                        config.ransac_edge_ratio, config.seed))
     keep = distinct(ranked, config.coarse_hypotheses if limit is None else limit, config.distinct_rotation_deg,
                     config.distinct_translation_factor * config.voxel_size)
-    return [refit(ranked[i], src, dst, threshold, config.lgr_refine_iterations) for i in keep]
+    if not keep:
+        return []
+    return list(refit_batch(np.array([ranked[i] for i in keep]), src, dst, threshold, config.lgr_refine_iterations))
 
 
 def polish_candidates(cands: list[np.ndarray], source: Cloud, target: Cloud,

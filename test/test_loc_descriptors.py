@@ -108,3 +108,16 @@ def test_the_localizers_ff_logo_passes_the_camera_and_map_viewpoints(monkeypatch
     assert np.array_equal(T, np.eye(4))
     np.testing.assert_array_equal(seen["source"], camera)
     np.testing.assert_array_equal(seen["target"], view)
+
+
+def test_a_capped_frame_describes_only_the_points_it_keeps(map_points: np.ndarray) -> None:
+    """max_points keeps a fixed-seed subset and describes only it: the same descriptors as describing every point and
+    then taking that subset (FPFH neighbourhoods still span the whole cloud)."""
+    reg = RegistrationConfig()
+    full = describe_points(map_points, reg, "map")
+    capped = describe_points(map_points, reg, "map", max_points=300, seed=7)
+    keep = np.sort(np.random.default_rng(7).choice(len(full), 300, replace=False))
+    assert len(capped) == 300
+    assert np.array_equal(capped.points, full.points[keep]) and np.array_equal(capped.normals, full.normals[keep])
+    np.testing.assert_allclose(capped.descriptors, full.descriptors[keep], atol=1e-5)
+    assert _same(describe_points(map_points, reg, "map", max_points=len(full) + 1), full)

@@ -8,7 +8,8 @@ import pytest
 
 from fflogo_core import RegistrationConfig, register
 from fflogo_core.coarse import (distinct, estimate_coarse, inlier_mask, lgr_hypotheses, polish_candidates, refit,
-                               structure_ranked)
+                               refit_batch, structure_ranked)
+from fflogo_core.geometry import kabsch
 from fflogo_core.features import backend_kinds
 from fflogo_core.features.base import Cloud
 from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
@@ -29,6 +30,30 @@ def _planted(seed: int, n: int = 500, inliers: int = 60) -> tuple[np.ndarray, np
     true[rng.choice(n, inliers, replace=False)] = True
     dst[true] = transform_points(T, src[true]) + rng.normal(0, 0.01, (inliers, 3))
     return src, dst, T, true
+
+
+def _refit_one_by_one(T: np.ndarray, src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 5) -> np.ndarray:
+    """The reference: re-weighted Kabsch of one hypothesis at a time (geometry.kabsch on its inliers)."""
+    for _ in range(iterations):
+        r = np.linalg.norm(transform_points(T, src) - dst, axis=1)
+        inl = r < threshold
+        if inl.sum() < 3:
+            break
+        T = kabsch(src[inl], dst[inl], (1.0 - (r[inl] / threshold) ** 2) ** 2 + 1e-6)
+    return T
+
+
+def test_batched_refit_equals_each_hypothesis_alone() -> None:
+    """Side-by-side refits give each hypothesis's own refit; one explaining < 3 matches stays where it is."""
+    src, dst, T, _ = _planted(3)
+    rng = np.random.default_rng(4)
+    hyps = [T @ make_transform(Rotation.from_rotvec(rng.normal(0, 0.02, 3)).as_matrix(), rng.normal(0, 0.03, 3))
+            for _ in range(5)] + [make_transform(np.eye(3), np.array([50.0, 0.0, 0.0]))]
+    batched = refit_batch(np.array(hyps), src, dst, 0.1)
+    for H, B in zip(hyps, batched):
+        np.testing.assert_allclose(B, _refit_one_by_one(H, src, dst, 0.1), atol=1e-9)
+    np.testing.assert_array_equal(batched[-1], hyps[-1])
+    assert registration_errors(batched[0], T)[1] < 0.02
 
 
 def test_consistency_groups_keep_the_planted_inliers() -> None:

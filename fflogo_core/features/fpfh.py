@@ -13,10 +13,15 @@ from .base import Cloud, Features
 log = logging.getLogger(__name__)
 
 
-def compute_fpfh(cloud: Cloud, radius: float, max_nn: int) -> np.ndarray:
-    """(N,33) float64 FPFH descriptors of a cloud with normals."""
+def compute_fpfh(cloud: Cloud, radius: float, max_nn: int, indices: np.ndarray | None = None) -> np.ndarray:
+    """(N,33) float64 FPFH descriptors of a cloud with normals; with indices, (len(indices),33) of those points only
+    (their neighbourhoods still span the whole cloud)."""
     pcd = to_o3d(cloud.points, cloud.normals)
-    feat = o3d.pipelines.registration.compute_fpfh_feature(pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
+    search = o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn)
+    if indices is None:
+        feat = o3d.pipelines.registration.compute_fpfh_feature(pcd, search)
+    else:
+        feat = o3d.pipelines.registration.compute_fpfh_feature(pcd, search, np.asarray(indices, dtype=np.int64).tolist())
     return np.asarray(feat.data, dtype=np.float64).T.copy()
 
 
@@ -37,14 +42,16 @@ class FPFHBackend:
         return cls(voxel_size=config.voxel_size, radius_factor=config.fpfh_radius_factor, max_nn=config.fpfh_max_nn,
                    extra_factors=tuple(config.fpfh_extra_radius_factors))
 
-    def describe(self, cloud: Cloud) -> Features:
-        """Per-point FPFH features of one cloud."""
+    def describe(self, cloud: Cloud, indices: np.ndarray | None = None) -> Features:
+        """Per-point FPFH features of one cloud (of the points at indices only, when given)."""
+        points = cloud.points if indices is None else cloud.points[indices]
         if not self.extra_factors:
-            return Features(points=cloud.points, descriptors=compute_fpfh(cloud, self.radius_factor * self.voxel_size,
-                                                                          self.max_nn))
-        blocks = [compute_fpfh(cloud, f * self.voxel_size, self.max_nn) for f in (self.radius_factor, *self.extra_factors)]
+            return Features(points=points, descriptors=compute_fpfh(cloud, self.radius_factor * self.voxel_size,
+                                                                    self.max_nn, indices))
+        blocks = [compute_fpfh(cloud, f * self.voxel_size, self.max_nn, indices)
+                  for f in (self.radius_factor, *self.extra_factors)]
         unit = [b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12) for b in blocks]
-        return Features(points=cloud.points, descriptors=np.hstack(unit))
+        return Features(points=points, descriptors=np.hstack(unit))
 
     def describe_pair(self, source: Cloud, target: Cloud) -> tuple[Features, Features]:
         """Return (source features, target features); FPFH needs no cross-cloud context."""

@@ -49,19 +49,24 @@ class Described:
 
 
 def describe_points(points: np.ndarray, reg: RegistrationConfig, name: str = "cloud",
-                    viewpoint: np.ndarray | None = None) -> Described:
+                    viewpoint: np.ndarray | None = None, max_points: int = 0, seed: int = 0) -> Described:
     """Sample points on the FF grid of reg, with normals towards viewpoint and FPFH at that grid (same for map and
-    frame)."""
+    frame); max_points > 0 keeps at most that many (fixed-seed draw), and only those are described."""
     ff = reg.at_feature_grid()
     cloud = isopycnic_sample(points, ff.voxel_size, ff.normal_radius_factor, ff.normal_max_nn, ff.min_points, name,
                              viewpoint)
-    return describe_cloud(cloud, reg)
+    keep = None
+    if 0 < max_points < len(cloud.points):
+        keep = np.sort(np.random.default_rng(seed).choice(len(cloud.points), max_points, replace=False))
+    return describe_cloud(cloud, reg, keep)
 
 
-def describe_cloud(cloud: Cloud, reg: RegistrationConfig) -> Described:
-    """FPFH (reg's radius and extra radii at the FF grid) of an already sampled cloud."""
-    feats = FPFHBackend.from_config(reg.at_feature_grid()).describe(cloud)
-    return Described(cloud.points, cloud.normals, feats.descriptors.astype(np.float32))
+def describe_cloud(cloud: Cloud, reg: RegistrationConfig, indices: np.ndarray | None = None) -> Described:
+    """FPFH (reg's radius and extra radii at the FF grid) of an already sampled cloud, of the points at indices only
+    when given (their neighbourhoods still span the whole cloud)."""
+    feats = FPFHBackend.from_config(reg.at_feature_grid()).describe(cloud, indices)
+    sel = slice(None) if indices is None else indices
+    return Described(cloud.points[sel], cloud.normals[sel], feats.descriptors.astype(np.float32))
 
 
 def map_viewpoint(map_points: np.ndarray, sensor_height: float) -> np.ndarray:

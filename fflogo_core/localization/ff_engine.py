@@ -53,18 +53,14 @@ class FFEngine:
 
     def describe_frame(self, points_base: np.ndarray, viewpoint: np.ndarray | None = None) -> Described | None:
         """The frame on the FF grid with FPFH (normals towards viewpoint: the camera in base_link), at most
-        max_points (fixed seed); None when too few points."""
+        max_points (fixed seed) of its points; None when too few points."""
         if len(points_base) < self.ff.min_points:
             return None
-        try:
-            described = describe_points(points_base, self.reg, "frame", viewpoint)
+        try:  # only the max_points kept are described (FPFH of a subset: the cost of a frame's FF)
+            return describe_points(points_base, self.reg, "frame", viewpoint, self.max_points, self.seed)
         except ValueError as exc:  # too few points on the FF grid
             log.debug("FF: frame not described: %s", exc)
             return None
-        if len(described) > self.max_points:
-            idx = np.random.default_rng(self.seed).choice(len(described), self.max_points, replace=False)
-            described = described.subset(np.sort(idx))
-        return described
 
     def hypotheses(self, frame: Described, center: np.ndarray, radius: float, limit: int) -> list[np.ndarray]:
         """Distinct coarse poses T_map_base of the frame against the map crop (center, radius), best loss first."""
