@@ -1,7 +1,7 @@
 """Frame-to-map alignment: weighted point-to-plane ICP against the map's KD-tree, and one scoring pass.
 
-The map's KD-tree is queried with `distance_upper_bound = max_distance` around each predicted frame point, i.e. the
-map is cropped to the predicted footprint dilated by max_distance (no per-frame tree build). Each residual is
+The map's nearest-neighbour index (`LocalizationMap.nearest`) is queried within `max_distance` around each predicted
+frame point, i.e. the map is cropped to the predicted footprint dilated by max_distance (no per-frame tree build). Each residual is
 weighted by the stereo depth-noise model sigma(z) = sigma0 + k z^2 (z: range from the camera) and by a Tukey
 kernel; Gauss-Newton steps perturb the pose about its own position (see covariance.py for the Jacobian).
 """
@@ -76,7 +76,7 @@ def icp_point_to_plane_batch(
             break
         g = group[sel]
         q = np.einsum("nij,nj->ni", T[g, :3, :3], P[sel]) + T[g, :3, 3]
-        dist, idx = lmap.tree.query(q, k=1, distance_upper_bound=max_distance)
+        dist, idx = lmap.nearest(q, max_distance)
         ok = np.isfinite(dist)
         g, q, idx = g[ok], q[ok], idx[ok]
         n = lmap.normals[idx]
@@ -93,7 +93,8 @@ def icp_point_to_plane_batch(
         J = point_to_plane_jacobian(q, n, T[g, :3, 3])
         Jw = J * w[:, None]
         ks, starts = np.unique(g, return_index=True)  # g is sorted: patches are contiguous
-        H = np.add.reduceat(Jw[:, :, None] * J[:, None, :], starts, axis=0)
+        ends = np.append(starts[1:], len(g))
+        H = np.stack([Jw[a:b].T @ J[a:b] for a, b in zip(starts, ends)])  # one 6x6 product per patch
         grad = np.add.reduceat(Jw * r[:, None], starts, axis=0)
         trace = np.maximum(np.trace(H, axis1=1, axis2=2) / 6.0, 1e-12)
         H[:, np.arange(6), np.arange(6)] += damping * trace[:, None]
@@ -119,7 +120,7 @@ def footprint(pose: np.ndarray, points: np.ndarray, margin: float, max_radius: f
 def score(lmap: LocalizationMap, frame: FramePoints, pose: np.ndarray, eval_distance: float) -> Alignment:
     """Fitness, inlier RMSE and weighted point-to-plane covariance of pose against the map (one KD-tree query)."""
     pts = transform_points(pose, frame.points)
-    dist, idx = lmap.tree.query(pts, k=1, distance_upper_bound=eval_distance)
+    dist, idx = lmap.nearest(pts, eval_distance)
     inl = np.isfinite(dist)
     n_in = int(inl.sum())
     fitness = n_in / max(len(pts), 1)

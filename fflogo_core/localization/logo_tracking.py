@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 def _patch_check(lmap: LocalizationMap, patch: FramePoints, T: np.ndarray, max_distance: float) -> tuple[float, float]:
     """(inlier share, eigen ratio of the point-to-plane normal matrix) of a patch aligned by T."""
     q = transform_points(T, patch.points)
-    dist, idx = lmap.tree.query(q, k=1, distance_upper_bound=max_distance)
+    dist, idx = lmap.nearest(q, max_distance)
     ok = np.isfinite(dist)
     if ok.sum() < 6:
         return float(ok.mean()), 0.0
