@@ -9,10 +9,9 @@ import pytest
 from fflogo_core import RegistrationConfig, register
 from fflogo_core.coarse import (distinct, estimate_coarse, inlier_mask, lgr_hypotheses, polish_candidates, refit,
                                refit_batch, structure_ranked)
-from fflogo_core.geometry import kabsch
 from fflogo_core.features import backend_kinds
 from fflogo_core.features.base import Cloud
-from fflogo_core.geometry import make_transform, random_rigid, registration_errors, transform_points
+from fflogo_core.geometry import kabsch, make_transform, random_rigid, registration_errors, transform_points
 from fflogo_core.sampling import isopycnic_sample
 from fflogo_core.verify import (FreeSpace, FreeSpaceView, free_space_for, off_plane_mask, scoring_source,
                                 select_hypothesis, structure_cloud)
@@ -32,7 +31,8 @@ def _planted(seed: int, n: int = 500, inliers: int = 60) -> tuple[np.ndarray, np
     return src, dst, T, true
 
 
-def _refit_one_by_one(T: np.ndarray, src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 5) -> np.ndarray:
+def _refit_one_by_one(T: np.ndarray, src: np.ndarray, dst: np.ndarray, threshold: float,
+                      iterations: int = 5) -> np.ndarray:
     """The reference: re-weighted Kabsch of one hypothesis at a time (geometry.kabsch on its inliers)."""
     for _ in range(iterations):
         r = np.linalg.norm(transform_points(T, src) - dst, axis=1)

@@ -21,7 +21,8 @@ def compute_fpfh(cloud: Cloud, radius: float, max_nn: int, indices: np.ndarray |
     if indices is None:
         feat = o3d.pipelines.registration.compute_fpfh_feature(pcd, search)
     else:
-        feat = o3d.pipelines.registration.compute_fpfh_feature(pcd, search, np.asarray(indices, dtype=np.int64).tolist())
+        subset = np.asarray(indices, dtype=np.int64).tolist()
+        feat = o3d.pipelines.registration.compute_fpfh_feature(pcd, search, subset)
     return np.asarray(feat.data, dtype=np.float64).T.copy()
 
 

@@ -1,9 +1,9 @@
 """Frame-to-map alignment: weighted point-to-plane ICP against the map's KD-tree, and one scoring pass.
 
 The map's nearest-neighbour index (`LocalizationMap.nearest`) is queried within `max_distance` around each predicted
-frame point, i.e. the map is cropped to the predicted footprint dilated by max_distance (no per-frame tree build). Each residual is
-weighted by the stereo depth-noise model sigma(z) = sigma0 + k z^2 (z: range from the camera) and by a Tukey
-kernel; Gauss-Newton steps perturb the pose about its own position (see covariance.py for the Jacobian).
+frame point, i.e. the map is cropped to the predicted footprint dilated by max_distance (no per-frame tree build).
+Each residual is weighted by the stereo depth-noise model sigma(z) = sigma0 + k z^2 (z: range from the camera) and
+by a Tukey kernel; Gauss-Newton steps perturb the pose about its own position (see covariance.py for the Jacobian).
 """
 from __future__ import annotations
 

@@ -60,7 +60,7 @@ class TileIndex:
 
 
 class LocalizationMap:
-    """Voxelised map with precomputed normals, a nearest-neighbour index over its points and an XY tile index for crops."""
+    """Voxelised map with precomputed normals, a nearest-neighbour index over its points and XY tiles for crops."""
 
     def __init__(self, points: np.ndarray, voxel: float = 0.1, normal_radius: float = 0.3, normal_max_nn: int = 30,
                  tile: float = 2.0, fine_voxel: float | None = None) -> None:
