@@ -87,6 +87,7 @@ fflogo_localizer:
       icp_max_iterations: 6  # tracking ICP iterations
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)
       polish_icp_iterations: 20  # ICP iterations per stage of the coarse-to-fine polish of global, fallback and check hypotheses
+      polish_coarse_points: 500  # LocalizerConfig.polish_coarse_points (see its comment in fflogo_core)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate
       min_fitness: 0.5  # gate: reject a result whose fitness (inlier share at eval_distance) is below this

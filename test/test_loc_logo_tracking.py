@@ -1,12 +1,15 @@
 """LOGO tracking on the prebuilt map: recovers a perturbed prediction; falls back to GO on too few patches; the
-patches of the batched ICP do not disturb each other."""
+patches of the batched ICP do not disturb each other; polishing hypotheses together equals polishing each alone."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fflogo_core.config import RegistrationConfig
 from fflogo_core.geometry import finite_points, registration_errors, transform_points, xyz_rpy_to_matrix
 from fflogo_core.localization.alignment import FramePoints, frame_points, icp_point_to_plane, icp_point_to_plane_batch
+from fflogo_core.localization.config import LocalizerConfig
+from fflogo_core.localization.globalloc import GlobalLocalizer, thinned
 from fflogo_core.localization.logo_tracking import logo_track
 from fflogo_core.localization.map import LocalizationMap
 from fflogo_core.localization.synthetic import T_BASE_CAMERA, make_scene
@@ -63,3 +66,29 @@ def test_batched_patch_icp_equals_each_patch_alone() -> None:
     moved = [registration_errors(T, T_true)[1] for T in icp_point_to_plane_batch(lmap, patches[:2], init, 0.3, 10, 0.1, 3e-4)]
     assert max(moved) < registration_errors(init, T_true)[1]  # the patches do move towards the truth
     assert icp_point_to_plane_batch(lmap, [], init, 0.3, 10) == []
+
+
+def test_batched_icp_takes_one_start_per_patch() -> None:
+    lmap, frame, T_true = _setup()
+    starts = np.array([T_true @ xyz_rpy_to_matrix((dx, -0.04, 0.0), (0.0, 0.0, np.radians(a)))
+                       for dx, a in ((0.08, 2.0), (-0.1, -1.0), (0.0, 0.0))])
+    batch = icp_point_to_plane_batch(lmap, [frame] * 3, starts, 0.3, 10, 0.1, 3e-4)
+    for T0, T in zip(starts, batch):
+        assert np.allclose(T, icp_point_to_plane(lmap, frame, T0, 0.3, 10, 0.1, 3e-4), atol=1e-9)
+    with pytest.raises(ValueError, match="init must be"):
+        icp_point_to_plane_batch(lmap, [frame] * 2, starts, 0.3, 10)
+
+
+def test_polishing_hypotheses_together_equals_each_alone() -> None:
+    lmap, frame, T_true = _setup()
+    cfg = LocalizerConfig(polish_coarse_points=300)
+    gl = GlobalLocalizer(lmap, cfg, lambda *a: np.eye(4))
+    seeds = [T_true @ xyz_rpy_to_matrix((dx, 0.1, 0.0), (0.0, 0.0, np.radians(a))) for dx, a in ((0.15, 3.0), (-0.2, -3.0))]
+    seeds.append(xyz_rpy_to_matrix((40.0, 40.0, 0.0), (0.0, 0.0, 0.0)))  # off the map: stays, scores 0
+    together = gl.polish_all(frame, seeds)
+    for T0, al in zip(seeds, together):
+        alone = gl.polish(frame, T0)
+        assert np.allclose(al.pose, alone.pose, atol=1e-9) and al.fitness == alone.fitness
+    assert registration_errors(together[0].pose, T_true)[1] < 0.5 * registration_errors(seeds[0], T_true)[1]
+    assert together[2].fitness == 0.0
+    assert len(thinned(frame, 300).points) == 300 and thinned(frame, 0) is frame

@@ -59,13 +59,17 @@ def icp_point_to_plane_batch(
     min_step: float = 1e-4,
     damping: float = 1e-6,
 ) -> list[np.ndarray]:
-    """Weighted point-to-plane ICP of each patch onto the map from the same init, side by side: one KD-tree query and
-    one batched 6x6 Gauss-Newton solve per iteration for the patches still moving. A patch stops when a step moves
-    < min_step, or where it is when fewer than 10 of its points match within max_distance (LOGO's key regions)."""
+    """Weighted point-to-plane ICP of each patch onto the map from init (one (4,4) shared by all, or (K,4,4), one per
+    patch), side by side: one KD-tree query and one batched 6x6 Gauss-Newton solve per iteration for the patches still
+    moving. A patch stops when a step moves < min_step, or where it is when fewer than 10 of its points match within
+    max_distance (LOGO's key regions)."""
     K = len(patches)
-    T = np.repeat(np.asarray(init, dtype=np.float64)[None], K, axis=0)
     if K == 0:
         return []
+    init = np.asarray(init, dtype=np.float64)
+    T = np.repeat(init[None], K, axis=0) if init.ndim == 2 else init.copy()
+    if T.shape != (K, 4, 4):
+        raise ValueError(f"init must be (4,4) or ({K},4,4), got {init.shape}")
     P = np.concatenate([p.points for p in patches])
     W = np.concatenate([p.weights for p in patches])
     group = np.repeat(np.arange(K), [len(p.points) for p in patches])

@@ -87,6 +87,9 @@ class LocalizerConfig:
     # voxel to a metre off, so they get more than tracking (20 as before tracking went to 6: with 12, a global pose
     # on the analytic demo stopped 0.32 m off).
     polish_icp_iterations: int = 20
+    # The polish's first (wide) stage runs on at most this many frame points, evenly thinned (the second on all): the
+    # polish of a global search's 12 hypotheses was 93 % of its time, most of it in nearest-neighbour queries; 0 = all
+    polish_coarse_points: int = 500
     # Tukey robust kernel scale (m): stereo outliers (mismatches, edges) beyond ~3 sigma get zero weight.
     icp_kernel_scale: float = 0.1
 

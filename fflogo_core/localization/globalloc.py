@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from ..features.base import Cloud
 from ..geometry import to_o3d, transform_points
 from ..verify import FreeSpaceView
-from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
+from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane_batch, score
 from .backend import RegisterFn
 from .config import LocalizerConfig
 from .descriptors import Described
@@ -43,6 +43,14 @@ def spun(T: np.ndarray, yaw_deg: float) -> np.ndarray:
     out = T.copy()
     out[:3, :3] = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix() @ T[:3, :3]
     return out
+
+
+def thinned(frame: FramePoints, limit: int) -> FramePoints:
+    """At most limit of the frame's points, evenly spaced through it (all when limit <= 0 or it has fewer)."""
+    if limit <= 0 or len(frame.points) <= limit:
+        return frame
+    keep = np.linspace(0, len(frame.points) - 1, limit).astype(np.int64)
+    return FramePoints(frame.points[keep], frame.weights[keep])
 
 
 class GlobalLocalizer:
@@ -90,11 +98,21 @@ class GlobalLocalizer:
 
     def polish(self, frame: FramePoints, T0: np.ndarray) -> Alignment:
         """Coarse-to-fine point-to-plane ICP of a hypothesis (4x, then 1x icp_max_distance), scored on the map."""
+        return self.polish_all(frame, [T0])[0]
+
+    def polish_all(self, frame: FramePoints, seeds: list[np.ndarray]) -> list[Alignment]:
+        """polish of every seed, their ICPs side by side (one KD-tree query per iteration for all; the wide stage on
+        polish_coarse_points of the frame), each scored on the whole frame."""
+        if not seeds:
+            return []
         c = self.cfg
-        T = T0
-        for dist, kernel in ((4.0 * c.icp_max_distance, 4.0 * c.icp_kernel_scale), (c.icp_max_distance, c.icp_kernel_scale)):
-            T = icp_point_to_plane(self.map, frame, T, dist, c.polish_icp_iterations, kernel, c.icp_min_step)
-        return score(self.map, frame, T, c.eval_distance)
+        T = np.asarray(seeds, dtype=np.float64)
+        stages = ((thinned(frame, c.polish_coarse_points), 4.0 * c.icp_max_distance, 4.0 * c.icp_kernel_scale),
+                  (frame, c.icp_max_distance, c.icp_kernel_scale))
+        for points, dist, kernel in stages:
+            T = np.asarray(icp_point_to_plane_batch(self.map, [points] * len(T), T, dist, c.polish_icp_iterations, kernel,
+                                                    c.icp_min_step))
+        return [score(self.map, frame, X, c.eval_distance) for X in T]
 
     def localize(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
                  ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, str]:
@@ -122,7 +140,7 @@ class GlobalLocalizer:
             seeds += [T for _, T in self.planar().search(coarse.points, coarse.weights, center, radius)]
         elif ff_frame is not None:
             seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
-        hyps = [self.polish(frame, T) for T in seeds]
+        hyps = self.polish_all(frame, seeds)
         return hyps + self._ff_logo(fine_points, frame, hyps, initial_pose)
 
     def free_space_view(self, fine_points: np.ndarray) -> FreeSpaceView | None:

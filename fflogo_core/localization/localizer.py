@@ -376,7 +376,7 @@ class Localizer:
             except ValueError as exc:
                 log.info("FF-LOGO fallback failed: %s", exc)
                 return None
-        polished = [gl.polish(frame, T) for T in hyps]
+        polished = gl.polish_all(frame, hyps)
         return max(polished, key=lambda a: a.fitness, default=None)
 
     def _refine(self, frame: FramePoints, prediction: np.ndarray, timings: dict[str, float]) -> np.ndarray:
