@@ -385,3 +385,25 @@ def test_a_global_pose_that_puts_map_points_in_the_cameras_free_space_is_never_a
     assert (best is hyps[0]) if veto is None else (best is None and hyps[1].free_space == 0.0 and "ambiguous" in why), why
     (best, _, why), hyps = search((shifted, 0.7), (right, 0.9))
     assert best is hyps[1], why
+
+
+def test_a_poorer_fitting_stretch_runs_the_fallback_once_not_on_every_frame(localizer_factory, scene: SyntheticScene) -> None:
+    """From frame 6 on each frame carries stray points in the camera's free space (fitness ~10 % lower, above the
+    drop limit): the first such frame runs the fallback, which finds nothing better; its fitness is the new baseline,
+    so the next frames track without it."""
+    loc = localizer_factory()
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 14, 0.0)
+    rng, stray = np.random.default_rng(31), np.random.default_rng(32)
+    out = []
+    for i, (stamp, T) in enumerate(poses):
+        pts = scene.frame(T, rng)
+        if i >= 6:  # camera frame (z forward): a cloud 1.0-1.8 m ahead, where the room is empty
+            pts = np.vstack([pts, stray.uniform((-0.8, -0.5, 1.0), (0.8, 0.5, 1.8), size=(400, 3))])
+        out.append(loc.process(pts, stamp))
+    tracked = [e for e in out[:6] if e.accepted]
+    assert len(tracked) >= 3 and all(e.accepted for e in out[6:])
+    drop = np.median([e.fitness for e in out[7:]]) / np.median([e.fitness for e in tracked])
+    assert 0.8 < drop < 0.95, drop  # the stray points do trigger the consistency check on the first frame
+    ran = [i for i, e in enumerate(out) if i >= 6 and "fallback" in e.timings]
+    assert ran and ran[0] == 6 and len(ran) <= 2, ran
+    assert all(registration_errors(e.pose, T)[1] < 0.05 for e, (_, T) in zip(out[6:], poses[6:]))

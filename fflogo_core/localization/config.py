@@ -119,7 +119,8 @@ class LocalizerConfig:
     # crop (seconds per frame); 'none'. The fallback may correct more than the tracking gate allows.
     fallback: FallbackMethod = "ff"
     # A tracking result that passes the gate but scores below this share of the median fitness of the last 10
-    # accepted frames also runs the fallback; the better-scoring of the two is kept (ICP slides in fast turns).
+    # accepted frames also runs the fallback; the better-scoring of the two is kept (ICP slides in fast turns). When
+    # tracking's own pose wins, its fitness becomes the new baseline (the scene fits less there).
     fitness_consistency: float = 0.95
     # Whatever wins must still score this share of that median, else the frame is rejected: after a kidnap the
     # fallback finds "something" near the old place at fitness ~0.6 while the demo's frames score 0.86-0.99.

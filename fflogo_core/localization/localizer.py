@@ -329,7 +329,12 @@ class Localizer:
         ratio = c.fallback_fitness_ratio if mode == "fallback" else c.fitness_drop_ratio
         if best.fitness < ratio * usual:  # a kidnap or jump often leaves a poor fit, or an alias, near the old place
             return None, mode, f"{mode} fitness {best.fitness:.3f} < {ratio:.2f} x recent {usual:.3f}"
-        return self._checked(sensor, frame, prediction, best, mode, timings)
+        checked = self._checked(sensor, frame, prediction, best, mode, timings)
+        if checked[0] is not None and mode == "tracking" and c.fallback != "none":
+            # the fallback found nothing better: the scene fits less from here, and that is the new baseline (else
+            # every frame of a poorer-fitting stretch runs the fallback, ~10x tracking's cost, and drops frames)
+            self._recent_fitness.clear()
+        return checked
 
     def _checked(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, al: Alignment, mode: Mode,
                  timings: dict[str, float]) -> tuple[Alignment | None, Mode, str]:
