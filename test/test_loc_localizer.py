@@ -196,6 +196,23 @@ def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_fac
     assert loc.catch_up(frames[:2]) == []  # older than the last pose
 
 
+def test_catch_up_stops_at_a_frame_that_fits_far_worse_than_the_last(localizer_factory, scene: SyntheticScene) -> None:
+    """A caught-up frame past the gate but below fitness_drop_ratio of the recent fitness (stray points here; a slide
+    in a fast turn on a real drive) ends the catch-up, as tracking would reject it."""
+    loc = localizer_factory()
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 8, 0.0)
+    rng = np.random.default_rng(21)
+    first = next(i for i, (stamp, T) in enumerate(poses[:3]) if loc.process(scene.frame(T, rng), stamp).accepted)
+    later = poses[first + 1:]
+    frames = [(scene.frame(T, rng), stamp, None) for stamp, T in later]
+    stray = rng.uniform((-1.2, -0.8, 0.8), (1.2, 0.8, 2.2), size=(6000, 3))  # free space in front of the camera
+    poor = (np.vstack([frames[2][0], stray]), frames[2][1], None)
+    fit = loc.map.fitness(loc._frame(loc._valid(poor[0])).points, later[2][1], loc.cfg.eval_distance)
+    assert fit > loc.cfg.min_fitness, fit  # the gate alone would take it
+    out = loc.catch_up(frames[:2] + [poor] + frames[3:])
+    assert len(out) == 2 and all(e.accepted for e in out)
+
+
 def test_catch_up_after_a_gap_runs_the_full_tracking_path(localizer_factory, scene: SyntheticScene) -> None:
     """The oldest kept frame arrives 1 s after the global pose, the robot 0.6 m further on: beyond the catch-up ICP's
     reach (0.3 m) from that pose, so the frame takes the full tracking path (FF-LOGO, fallback, checks) and the

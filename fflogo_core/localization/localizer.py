@@ -188,7 +188,7 @@ class Localizer:
 
     def catch_up(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> list[Estimate]:
         """Track quickly through frames that arrived while a global search ran (oldest first; point-to-plane ICP from
-        the prediction and the tracking gate, or the full tracking path for a frame more than reacquire_gap after the
+        the prediction, the tracking gate and fitness_drop_ratio of the recent fitness, or the full tracking path for a frame more than reacquire_gap after the
         last pose), so that the next frame is tracked from a fresh pose, not one seconds old. Stops at the first frame
         that is rejected; returns the estimates made."""
         c = self.cfg
@@ -220,6 +220,10 @@ class Localizer:
                     al = score(self.map, frame, T, c.eval_distance)
                     if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
                                 al.covariance).accepted:
+                        break
+                    if al.fitness < c.fitness_drop_ratio * self._usual_fitness():
+                        # tracking would reject it too (in a fast turn the catch-up ICP slid 0.14 -> 0.57 m off over
+                        # three frames at fitness 0.58 -> 0.53, against 0.92 before, each past the gate)
                         break
                 est = self._accept(al, stamp, "tracking", len(frame.points), {**timings, "catch_up": time.perf_counter() - t0})
                 est.latency = time.perf_counter() - t0
@@ -303,7 +307,7 @@ class Localizer:
         al = score(self.map, frame, T, c.eval_distance)
         timings["refine"] = time.perf_counter() - t
         verdict = gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction, al.covariance)
-        usual = float(np.median(self._recent_fitness)) if self._recent_fitness else 0.0
+        usual = self._usual_fitness()
         if verdict.accepted and al.fitness >= c.fitness_consistency * usual:
             return self._checked(sensor, frame, prediction, al, "tracking", timings)
         why = verdict.reason or f"fitness {al.fitness:.3f} < {c.fitness_consistency:.2f} x recent {usual:.3f}"
@@ -335,6 +339,10 @@ class Localizer:
             # every frame of a poorer-fitting stretch runs the fallback, ~10x tracking's cost, and drops frames)
             self._recent_fitness.clear()
         return checked
+
+    def _usual_fitness(self) -> float:
+        """Median fitness of the last accepted frames (0 when none since the last global pose)."""
+        return float(np.median(self._recent_fitness)) if self._recent_fitness else 0.0
 
     def _checked(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, al: Alignment, mode: Mode,
                  timings: dict[str, float]) -> tuple[Alignment | None, Mode, str]:
@@ -496,8 +504,8 @@ class Localizer:
 
     def _advance_pending(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> None:
         """Track the pending global pose through frames newer than it (ICP from its constant-velocity prediction, the
-        tracking gate; a rejected frame is skipped), so that the next frame's search is compared with where the robot
-        got to."""
+        tracking gate and fitness_drop_ratio of the track's last fitness; a rejected frame is skipped), so that the
+        next frame's search is compared with where the robot got to."""
         c = self.cfg
         args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
         tracked = 0
@@ -509,7 +517,8 @@ class Localizer:
             prediction = p.motion.predict(stamp)  # constant velocity along the track (none yet: its last pose)
             T = icp_point_to_plane(self.map, frame, prediction, *args)
             al = score(self.map, frame, T, c.eval_distance)
-            if gate(self._thresholds(*self._reach(stamp - p.stamp)), al.fitness, al.inlier_rmse, T, prediction, al.covariance).accepted:
+            if gate(self._thresholds(*self._reach(stamp - p.stamp)), al.fitness, al.inlier_rmse, T, prediction,
+                    al.covariance).accepted and al.fitness >= c.fitness_drop_ratio * p.track[-1].fitness:
                 p.pose, p.stamp = T, stamp
                 p.motion.update(T, stamp)
                 p.track.append(self._estimate(al, stamp, "tracking", len(frame.points)))
