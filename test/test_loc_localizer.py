@@ -180,15 +180,19 @@ def test_long_gap_is_reacquired_on_the_newest_frame(localizer_factory, scene: Sy
         assert not e.accepted and "reacquire" not in e.reason
 
 
-def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_factory, scene: SyntheticScene) -> None:
-    """After the global pose of frame 0, the frames that arrived meanwhile are tracked in order (ICP from the
-    prediction); a frame the gate rejects ends the catch-up, and frames not newer than the last pose are skipped."""
-    loc = localizer_factory()
+def _placed_then_dropped(loc: Localizer, scene: SyntheticScene):
+    """loc placed by the first of 8 frames it accepts; (loc, the later poses, their frames for catch_up, the rng)."""
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 8, 0.0)
     rng = np.random.default_rng(21)
     first = next(i for i, (stamp, T) in enumerate(poses[:3]) if loc.process(scene.frame(T, rng), stamp).accepted)
     later = poses[first + 1:]
-    frames = [(scene.frame(T, rng), stamp, None) for stamp, T in later]
+    return loc, later, [(scene.frame(T, rng), stamp, None) for stamp, T in later], rng
+
+
+def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_factory, scene: SyntheticScene) -> None:
+    """After the global pose of frame 0, the frames that arrived meanwhile are tracked in order (ICP from the
+    prediction); a frame the gate rejects ends the catch-up, and frames not newer than the last pose are skipped."""
+    loc, later, frames, rng = _placed_then_dropped(localizer_factory(), scene)
     blind = rng.uniform((-1.0, -0.8, 0.4), (1.0, 0.8, 0.6), size=(3000, 3))  # a blinded camera: rejected
     out = loc.catch_up(frames[:4] + [(blind, later[4][0], None)] + frames[5:])
     assert len(out) == 4 and all(e.accepted and e.mode == "tracking" for e in out)
@@ -199,12 +203,7 @@ def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_fac
 def test_catch_up_stops_at_a_frame_that_fits_far_worse_than_the_last(localizer_factory, scene: SyntheticScene) -> None:
     """A caught-up frame past the gate but below fitness_drop_ratio of the recent fitness (stray points here; a slide
     in a fast turn on a real drive) ends the catch-up, as tracking would reject it."""
-    loc = localizer_factory()
-    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 8, 0.0)
-    rng = np.random.default_rng(21)
-    first = next(i for i, (stamp, T) in enumerate(poses[:3]) if loc.process(scene.frame(T, rng), stamp).accepted)
-    later = poses[first + 1:]
-    frames = [(scene.frame(T, rng), stamp, None) for stamp, T in later]
+    loc, later, frames, rng = _placed_then_dropped(localizer_factory(), scene)
     stray = rng.uniform((-1.2, -0.8, 0.8), (1.2, 0.8, 2.2), size=(6000, 3))  # free space in front of the camera
     poor = (np.vstack([frames[2][0], stray]), frames[2][1], None)
     fit = loc.map.fitness(loc._frame(loc._valid(poor[0])).points, later[2][1], loc.cfg.eval_distance)
