@@ -476,8 +476,8 @@ class LocalizerRuntime:
 
     def _catch_up(self, after: float, rounds: int = 5) -> None:
         """Track through the frames dropped while the global search ran (newer than `after`, oldest first: the
-        motion between two frames is what ICP from the prediction bridges), publishing their poses, in rounds
-        while frames keep being dropped meanwhile."""
+        motion between two frames is what ICP from the prediction bridges), publishing their poses (an unconfirmed
+        pose's once confirmed), in rounds while frames keep being dropped meanwhile."""
         for _ in range(rounds):
             with self._backlog_lock:
                 items = [m for m in self._backlog if stamp_to_sec(m.header.stamp) > after]
@@ -495,10 +495,13 @@ class LocalizerRuntime:
                     last = t
                 except MalformedCloud:
                     continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
-            if self.localizer.confirming:
-                self.localizer.catch_up(frames)  # tracks the unconfirmed global pose; published once confirmed
+            if self.localizer.confirming:  # tracks the unconfirmed global pose; published once confirmed
+                self.localizer.catch_up(frames)
                 self._held.update((f[1], m.header.stamp) for f, m in zip(frames, msgs))
-                return
+                if not frames:
+                    return
+                after = frames[-1][1]  # and the frames dropped meanwhile: the next search compares with the newest
+                continue
             estimates = self.localizer.catch_up(frames)
             for m, est in zip(msgs, estimates):
                 self.stats.on_caught_up(est.fitness, est.latency, m.header.stamp)
