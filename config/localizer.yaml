@@ -74,7 +74,7 @@ fflogo_localizer:
       crop_radius: 10.0  # local map crop radius (m) around the predicted pose while tracking
       crop_margin: 1.0  # extra crop margin (m)
       tracking_refiner: "ff_logo"  # tracking: 'ff_logo' (FF on the map crop + LOGO, default), 'logo' or 'icp' (from the prediction)
-      ff_max_points: 600  # FF per frame: most frame points matched
+      ff_max_points: 300  # FF per frame: most frame points matched
       ff_voxel: 0.2  # FF grid (m) of the node: map descriptors and frame FPFH
       ff_search_radius: 1.5  # FF per frame: each frame point is matched within this radius (m) of its predicted place
       ff_search_max_nn: 64  # FF per frame: most map descriptors compared per frame point

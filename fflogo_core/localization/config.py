@@ -59,7 +59,9 @@ class LocalizerConfig:
     # ff_search_max_nn map descriptors nearest its predicted place within ff_search_radius (the reach of FF beyond
     # the prediction: 0.8 m and 10 deg off at 3 m range is ~1.3 m), the best ff_correspondences matches,
     # ff_tracking_seeds consistency groups, and ff_hypotheses distinct coarse poses scored next to the prediction.
-    ff_max_points: int = 600
+    # 300 (was 600): on six simulated drives, lockstep, the same or more frames accepted and tracking p50 5-22 ms
+    # lower (BENCHMARKS.md, "The node's global search and fallback, cheaper")
+    ff_max_points: int = 300
     # The node's FF grid (m; map descriptors and frame FPFH at radius fpfh_radius_factor x this); None: the
     # registration config's FF grid (2 x voxel_size). 0.2 m: FPFH over 1 m describes a room corner or a shelf, not a
     # patch of wall; measured on the synthetic room it reaches 0.8 m / 10 deg off the prediction (0.1 m grid:
