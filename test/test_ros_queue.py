@@ -1,10 +1,15 @@
-"""The node's worker queue: bounded, oldest dropped (and handed back for a catch-up), oldest taken first."""
+"""The node's worker queue: bounded, oldest dropped (and handed back for a catch-up), oldest taken first; the catch-up
+of an unconfirmed global pose reaches the frames dropped while it ran."""
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
+from types import SimpleNamespace
 
-from fflogo_ros.node import FrameQueue
+import numpy as np
+
+from fflogo_ros.node import FrameQueue, LocalizerRuntime
 
 
 def test_queue_drops_and_returns_the_oldest_beyond_its_depth() -> None:
@@ -27,3 +32,38 @@ def test_depth_one_always_takes_the_newest_and_close_wakes_the_worker() -> None:
     q.close()
     worker.join(2.0)
     assert not worker.is_alive() and got == [None] and time.monotonic() - t < 1.0
+
+
+class _ConfirmingLocalizer:
+    """Stands in for the Localizer while a global pose waits for confirmation: records the frames it tracks, and
+    while it tracks the first batch more frames are 'dropped' into the node's backlog."""
+
+    confirming = True
+
+    def __init__(self, runtime, late: list) -> None:
+        self.runtime, self.late, self.seen = runtime, late, []
+
+    def catch_up(self, frames: list) -> list:
+        self.seen.append([stamp for _, stamp, _ in frames])
+        with self.runtime._backlog_lock:
+            self.runtime._backlog.extend(self.late)
+        self.late = []
+        return []
+
+
+def _cloud(sec: int):
+    """A message with just the header the catch-up reads."""
+    return SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=0)))
+
+
+def test_an_unconfirmed_pose_is_caught_up_through_frames_dropped_meanwhile() -> None:
+    rt = object.__new__(LocalizerRuntime)  # the catch-up alone: no ROS node behind it
+    rt._backlog, rt._backlog_lock, rt._held = deque(maxlen=30), threading.Lock(), {}
+    rt._stamp_verdict = lambda stamp, last: "ok"
+    rt._sensor_points = lambda msg: np.zeros((10, 3))
+    rt._odometry_at = lambda t, wait=False: None
+    rt._backlog.extend(_cloud(s) for s in (1, 2, 3))
+    rt.localizer = _ConfirmingLocalizer(rt, [_cloud(4), _cloud(5)])
+    rt._catch_up(0.5)
+    assert rt.localizer.seen == [[1.0, 2.0, 3.0], [4.0, 5.0]]  # the second round reaches the newest frame
+    assert sorted(rt._held) == [1.0, 2.0, 3.0, 4.0, 5.0]  # each published once the pose is confirmed

@@ -188,9 +188,9 @@ class Localizer:
 
     def catch_up(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> list[Estimate]:
         """Track quickly through frames that arrived while a global search ran (oldest first; point-to-plane ICP from
-        the prediction, the tracking gate and fitness_drop_ratio of the recent fitness, or the full tracking path for a frame more than reacquire_gap after the
-        last pose), so that the next frame is tracked from a fresh pose, not one seconds old. Stops at the first frame
-        that is rejected; returns the estimates made."""
+        the prediction, the tracking gate and fitness_drop_ratio of the recent fitness, or the full tracking path for
+        a frame more than reacquire_gap after the last pose), so that the next frame is tracked from a fresh pose, not
+        one seconds old. Stops at the first frame that is rejected; returns the estimates made."""
         c = self.cfg
         out: list[Estimate] = []
         with self._lock:
