@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
-from ..geometry import as_points, finite_points, to_o3d, transform_points
+from ..geometry import KnnIndex, as_points, finite_points, to_o3d, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -74,8 +74,7 @@ class LocalizationMap:
         pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=normal_max_nn))
         self.points = np.asarray(pcd.points).copy()
         self.normals = np.asarray(pcd.normals).copy()
-        self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.points))
-        self._nns.knn_index()
+        self._index = KnnIndex(self.points)
         self.tiles = TileIndex(self.points, tile)
         self.bounds = np.stack([self.points.min(0), self.points.max(0)])
         self.voxel = voxel
@@ -96,8 +95,7 @@ class LocalizationMap:
         q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if not len(q):
             return np.zeros(0), np.zeros(0, dtype=np.int64)
-        idx, d2 = self._nns.knn_search(o3d.core.Tensor(q), 1)
-        idx, dist = idx.numpy()[:, 0].astype(np.int64), np.sqrt(d2.numpy()[:, 0])
+        idx, dist = (a[:, 0] for a in self._index.query(q, 1))
         far = ~(dist <= max_distance)
         dist[far], idx[far] = np.inf, len(self.points)
         return dist, idx
