@@ -216,6 +216,7 @@ fflogo_localizer:
       logo_select: true  # RegistrationConfig.logo_select (see its comment in fflogo_core)
       logo_polish: true  # RegistrationConfig.logo_polish (see its comment in fflogo_core)
       logo_fallback: "go"  # RegistrationConfig.logo_fallback (see its comment in fflogo_core)
+      logo_guard_loss: 0.2  # RegistrationConfig.logo_guard_loss (see its comment in fflogo_core)
       weights_path: ""  # weights of the learned backend ('' = None)
       device: "cpu"  # torch device of the learned backend
       seed: 0  # RegistrationConfig.seed (see its comment in fflogo_core)

@@ -203,6 +203,10 @@ class RegistrationConfig:
     logo_select: bool = True  # beyond the paper: T_f and each converged patch's T_key,n compete on global fitness on L^
     logo_polish: bool = True  # beyond the paper: one GO pass from LOGO's pose (local basin, then global accuracy)
     logo_fallback: FallbackKind = "go"  # fewer than 3 usable patches -> GO, or keep T_c
+    # beyond the paper: a GO pass of LOGO (polish or fallback) whose plain fitness (all of K^ on L^) is below (1 - this)
+    # x the pose it started from is undone: from a right start, point-to-plane ICP can slide along a weakly constrained direction (a corridor)
+    # and lose the overlap that the features found; 0 = off
+    logo_guard_loss: float = 0.2
     weights_path: str | None = None
     device: str = "cpu"
     seed: int = 0

@@ -49,6 +49,10 @@ class RegistrationResult:
     # the source's fitted depth bias kappa (1/m, 0 = none used): it read a point at range r at r (1 + kappa r), so
     # transformation maps the corrected source (depth_bias.corrected) onto the target; kappa x f x b = disparity offset (px)
     depth_bias: float = 0.0
+    # the coarse stage's ranked candidates (best first), the ones refined, and what refinement made of each, in order
+    coarse_hypotheses: list[np.ndarray] = field(default_factory=list)
+    refined_from: list[np.ndarray] = field(default_factory=list)
+    refined_hypotheses: list[np.ndarray] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready view."""
@@ -157,6 +161,9 @@ def register(
     result.num_inliers = coarse.num_inliers
     result.hypothesis = best
     result.num_coupled_target = len(L_tilde.points)
+    result.coarse_hypotheses = list(coarse.hypotheses)
+    result.refined_from = list(hyps)
+    result.refined_hypotheses = [o.transformation for o in outcomes]
     log.debug("register: %d corr, %d inliers, |L~|=%d, %s, %.3fs", n_corr, coarse.num_inliers,
               len(L_tilde.points), refined.method, timings["total"])
     return result

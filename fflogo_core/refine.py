@@ -261,7 +261,8 @@ def refine_logo(
 
     With config.logo_select the fused T_f competes with every converged patch's own T_key,n (local hypotheses) on
     global fitness of score_source (default source) against score_target (L^; default target) and the best one
-    wins; logo_polish adds a GO pass.
+    wins; logo_polish adds a GO pass. With config.logo_guard_loss > 0 a GO pass (the polish, or the fallback) that
+    scores below (1 - logo_guard_loss) x the pose it started from is undone.
     """
     regions = key_regions(source.points, config.num_keypoints, config.patch_radius_factor)
     tgt_pcd = to_o3d(target.points, target.normals)
@@ -282,21 +283,39 @@ def refine_logo(
         local = [p.transformation for p in patches if p.status in _HYPOTHESIS_STATUSES]
         candidates += local
         labels += ["logo:patch"] * len(local)
+    start = np.asarray(T_init, dtype=np.float64).copy()
+    scored = (score_source or source, score_target or target)
+    overlap = (source, score_target or target)  # the guard's plain fitness: all of K^ against L^
     if not candidates:
         log.info("LOGO: only %d usable patches of %d; falling back to %s", len(usable), len(patches), config.logo_fallback)
         if config.logo_fallback == "go":
-            return RefineResult(refine_go(source, target, T_init, config).transformation, "logo->go", patches)
-        return RefineResult(np.asarray(T_init, dtype=np.float64).copy(), "logo->coarse", patches)
+            return _guarded_go(source, target, start, "logo->go", "logo->coarse", patches, overlap, config)
+        return RefineResult(start, "logo->coarse", patches)
     best = 0
     if len(candidates) > 1:
-        distance = config.fitness_distance_factor * config.voxel_size
-        best, scores = select_hypothesis(score_source or source, score_target or target, candidates, distance,
+        best, scores = select_hypothesis(*scored, candidates, config.fitness_distance_factor * config.voxel_size,
                                          config.hypothesis_normal_angle_deg)
         log.debug("LOGO hypotheses: %s -> %s", np.round(scores, 3).tolist(), labels[best])
     T, method = candidates[best], labels[best]
     if config.logo_polish:
-        return RefineResult(refine_go(source, target, T, config).transformation, method + "+go", patches)
+        return _guarded_go(source, target, T, method + "+go", method, patches, overlap, config)
     return RefineResult(T, method, patches)
+
+
+def _guarded_go(source: Cloud, target: Cloud, T: np.ndarray, method: str, kept_method: str,
+                patches: list[PatchResult], overlap: tuple[Cloud, Cloud], config: "RegistrationConfig",  # noqa: F821
+                ) -> RefineResult:
+    """GO from T (labelled method); with config.logo_guard_loss > 0, T itself (kept_method) when GO's pose has a
+    plain fitness of overlap's (source, target) below (1 - logo_guard_loss) x T's: a GO that slides along a weakly
+    constrained direction loses the overlap."""
+    T_go = refine_go(source, target, T, config).transformation
+    if config.logo_guard_loss <= 0.0:
+        return RefineResult(T_go, method, patches)
+    scores = select_hypothesis(*overlap, [T_go, T], config.fitness_distance_factor * config.voxel_size)[1]
+    if scores[0] < (1.0 - config.logo_guard_loss) * scores[1]:
+        log.debug("LOGO: the GO pass has fitness %.3f against its start's %.3f; keeping the start", scores[0], scores[1])
+        return RefineResult(np.asarray(T, dtype=np.float64).copy(), kept_method, patches)
+    return RefineResult(T_go, method, patches)
 
 
 # patch outcomes whose own transform is a local hypothesis for logo_select (the patch converged; it may have moved far)

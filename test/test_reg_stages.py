@@ -189,6 +189,34 @@ def test_logo_polish_runs_go_from_the_fused_pose(scene_clouds) -> None:
     assert re < 0.5 and te < 0.01, (re, te)
 
 
+def test_logo_guard_undoes_a_go_pass_that_loses_the_overlap(scene_clouds, monkeypatch) -> None:
+    """A GO pass that slides 0.3 m off a right start (as ICP does along a corridor) is kept without logo_guard_loss
+    and undone with it, both as LOGO's polish and as its fallback; a GO pass that improves the pose is kept."""
+    import fflogo_core.refine as refine_mod
+
+    K, L = scene_clouds
+    T_c = make_transform(np.eye(3), [0.01, 0.0, 0.0])
+    slid = make_transform(np.eye(3), [0.3, 0.0, 0.0])
+    real_go = refine_mod.refine_go
+    monkeypatch.setattr(refine_mod, "refine_go", lambda *a, **k: refine_mod.RefineResult(slid.copy(), "go"))
+    base = dict(target_set="all", logo_polish=True)
+    plain = refine_logo(K, L, T_c, RegistrationConfig(logo_guard_loss=0.0, **base))
+    assert np.allclose(plain.transformation, slid) and plain.method.endswith("+go")
+    guarded = refine_logo(K, L, T_c, RegistrationConfig(logo_guard_loss=0.2, **base))
+    assert not guarded.method.endswith("+go"), guarded.method
+    assert registration_errors(guarded.transformation, np.eye(4))[1] < 0.015
+    few = dict(min_patch_points=10**6, logo_fallback="go")
+    assert np.allclose(refine_logo(K, L, T_c, RegistrationConfig(logo_guard_loss=0.0, **few)).transformation, slid)
+    kept = refine_logo(K, L, T_c, RegistrationConfig(logo_guard_loss=0.2, **few))
+    assert kept.method == "logo->coarse" and np.allclose(kept.transformation, T_c)
+    monkeypatch.setattr(refine_mod, "refine_go", real_go)
+    T_off = make_transform(Rotation.from_rotvec(np.radians(4.0) * np.array([0.3, -0.5, 0.81])).as_matrix(), [0.04, -0.03, 0.0])
+    good = refine_logo(K, L, T_off, RegistrationConfig(logo_guard_loss=0.2, logo_select=False, **base))
+    assert good.method == "logo+go", good.method
+    re, te = registration_errors(good.transformation, np.eye(4))
+    assert re < 0.5 and te < 0.01, (re, te)
+
+
 def test_select_hypothesis_prefers_the_best_global_fit(scene_clouds) -> None:
     """Of three candidate poses, the global-fitness selection picks the true one (identity), not the perturbed ones."""
     K, L = scene_clouds
