@@ -1,6 +1,7 @@
 """At which stage each missed pair of a bench set is lost (a diagnosis, not a benchmark).
 
-For every pair, `register` with the default config at the set's voxel (the bench's own sets and motions), then the
+For every pair, `register` with the default config at the set's voxel (the bench's own sets, motions and seeds:
+the same sets in the same order give the seeds of `fflogo bench`'s rows), then the
 pair is put in the first class that fits, at the set's primary thresholds:
     coarse   no coarse candidate is right
     rank     a right candidate exists but was not among those refined
@@ -30,9 +31,9 @@ CLASSES = ("ok", "final", "choice", "refine", "rank", "coarse")
 
 def stage(job: tuple) -> dict:
     """The class of one pair (see the module docstring) and its figures."""
-    ref, thresholds, overrides = job
+    ref, thresholds, seed, overrides = job
     pair = load_pair(ref)
-    cfg = RegistrationConfig(voxel_size=ref.voxel, **overrides)
+    cfg = RegistrationConfig(voxel_size=ref.voxel, seed=seed, **overrides)
     res = register(pair.source, pair.target, cfg, source_viewpoint=pair.source_viewpoint)
     right = lambda T: is_recalled(*pair_errors(T, pair.T_source_to_target), thresholds)  # noqa: E731
     coarse = [i for i, T in enumerate(res.coarse_hypotheses) if right(T)]
@@ -63,6 +64,7 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=None, help="N pairs per set, evenly spaced")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="RegistrationConfig overrides")
     ap.add_argument("--thresholds", type=int, default=0, help="which of the set's thresholds (0 = primary; KITTI 1 = paper's)")
+    ap.add_argument("--seed", type=int, default=0, help="base seed: pair i of the run gets seed + i, as in fflogo bench")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="out/failure_stages.jsonl")
     args = ap.parse_args()
@@ -73,7 +75,8 @@ def main() -> None:
         refs = set_refs(bench_set)
         if args.limit:
             refs = [refs[int(i * len(refs) / args.limit)] for i in range(min(args.limit, len(refs)))]
-        jobs += [(r, bench_set.thresholds[min(args.thresholds, len(bench_set.thresholds) - 1)], overrides) for r in refs]
+        thresholds = bench_set.thresholds[min(args.thresholds, len(bench_set.thresholds) - 1)]
+        jobs += [(r, thresholds, args.seed + len(jobs) + i, overrides) for i, r in enumerate(refs)]
     counts: dict[str, Counter] = {}
     with Pool(args.workers) as pool, open(args.out, "w") as fh:
         for row in pool.imap(stage, jobs):
