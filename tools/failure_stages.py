@@ -2,7 +2,7 @@
 
 For every pair, `register` with the default config at the set's voxel (the bench's own sets, motions and seeds:
 the same sets in the same order give the seeds of `fflogo bench`'s rows), then the
-pair is put in the first class that fits, at the set's primary thresholds:
+pair is put in the first class that fits, at the set's primary thresholds (`--thresholds 1`: its second):
     coarse   no coarse candidate is right
     rank     a right candidate exists but was not among those refined
     refine   a right candidate was refined, but no refined pose is right
