@@ -21,6 +21,7 @@ fflogo_localizer:
       depth: 1  # input queue depth (keep last); the worker takes the newest cloud anyway
     worker_queue_depth: 2  # clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest
     catch_up_frames: 30  # dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up
+    catch_up_tracking_frames: 3  # while tracking, the frames dropped while the last frame was registered (the newest this many of them) are tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: they stay unposed
     map_descriptor_cache: true  # cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the descriptor settings change); false computes them at every start
     odom_frame: "odom"  # odometry frame: the parent of base_frame in the robot's odometry (TF / nav_msgs/Odometry)
     publish_tf: true  # publish map_frame -> odom_frame on topics.tf when odometry is there (so map -> odom -> base_link), else map_frame -> base_frame (odometry.source 'none', or 'auto' before any odometry arrived)
@@ -62,6 +63,7 @@ fflogo_localizer:
     localizer:
       frame_min_range: 0.3  # stereo points closer than this (m, sensor frame) are dropped
       frame_max_range: 8.0  # stereo points farther than this (m) are dropped (depth noise grows with range^2)
+      frame_max_pixels: 80000  # LocalizerConfig.frame_max_pixels (see its comment in fflogo_core)
       frame_voxel: 0.1  # voxel (m) of the input frame for tracking
       max_track_points: 2000  # LocalizerConfig.max_track_points (see its comment in fflogo_core)
       stereo_sigma0: 0.01  # LocalizerConfig.stereo_sigma0 (see its comment in fflogo_core)

@@ -190,6 +190,7 @@ class LocalizerRuntime:
         self._odom_source: str | None = None if s["odometry.source"] == "auto" else s["odometry.source"]
         self.stats.odometry_source = "none" if s["odometry.source"] in ("auto", "none") else s["odometry.source"]
         self._last_frame_stamp: float | None = None
+        self._last_accepted = False  # whether the last frame the worker handled was accepted
         self._T_map_odom: np.ndarray | None = None
         self._publish_tf = bool(s["publish_tf"]) and tf_out.available()
         if s["publish_tf"] and not tf_out.available():
@@ -445,9 +446,17 @@ class LocalizerRuntime:
             self._drop(exc, msg.header.stamp)
             return
         stamp = stamp_to_sec(msg.header.stamp)
+        if int(s["catch_up_tracking_frames"]) > 0 and self._last_accepted and self.localizer.state == "tracking" \
+                and self._last_frame_stamp is not None:
+            try:  # the frames dropped while the last (accepted) frame was registered, oldest first, before this one
+                self._catch_up(self._last_frame_stamp, rounds=1, before=stamp, limit=int(s["catch_up_tracking_frames"]))
+            except Exception as exc:  # noqa: BLE001 - only the catch-up is lost; this frame is still handled
+                self.get_logger().error(f"catch-up failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
+                                        throttle_duration_sec=5.0)
         self._last_frame_stamp = stamp
         odom = self._odometry_at(stamp, wait=True)
         est = self.localizer.process(points, stamp, odom)
+        self._last_accepted = est.accepted
         self.stats.on_estimate(est.status, est.accepted, est.reason, est.mode, est.fitness, est.latency,
                                msg.header.stamp, odometry=odom is not None)
         self._publish_confirmed(msg.header.stamp if self.localizer.confirming else None)
@@ -460,8 +469,10 @@ class LocalizerRuntime:
                 self.get_logger().error(f"catch-up failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                                         throttle_duration_sec=5.0)
         elif est.accepted:
-            with self._backlog_lock:
+            with self._backlog_lock:  # older frames are past; those dropped meanwhile wait for the next frame
+                kept = [m for m in self._backlog if stamp_to_sec(m.header.stamp) > stamp]
                 self._backlog.clear()
+                self._backlog.extend(kept)
 
     def _odometry_at(self, stamp: float, wait: bool = False) -> np.ndarray | None:
         """T_odom_base at stamp (waiting up to odometry.wait for a sample at or after it), or None."""
@@ -474,14 +485,20 @@ class LocalizerRuntime:
                 time.sleep(0.002)
         return self.odometry.at(stamp)
 
-    def _catch_up(self, after: float, rounds: int = 5) -> None:
-        """Track through the frames dropped while the global search ran (newer than `after`, oldest first: the
-        motion between two frames is what ICP from the prediction bridges), publishing their poses (an unconfirmed
-        pose's once confirmed), in rounds while frames keep being dropped meanwhile."""
+    def _catch_up(self, after: float, rounds: int = 5, before: float | None = None, limit: int | None = None) -> None:
+        """Track through the dropped frames newer than `after` (and older than `before`, which stay in the backlog;
+        the newest `limit` of them), oldest first: the motion between two frames is what ICP from the prediction
+        bridges. Publishes their poses (an unconfirmed pose's once confirmed), in rounds while frames keep being
+        dropped meanwhile."""
         for _ in range(rounds):
             with self._backlog_lock:
                 items = [m for m in self._backlog if stamp_to_sec(m.header.stamp) > after]
+                later = [m for m in items if before is not None and stamp_to_sec(m.header.stamp) >= before]
+                items = [m for m in items if before is None or stamp_to_sec(m.header.stamp) < before]
                 self._backlog.clear()
+                self._backlog.extend(later)
+            if limit is not None:
+                items = items[-limit:] if limit > 0 else []
             if not items:
                 return
             frames, msgs, last = [], [], after
@@ -508,7 +525,7 @@ class LocalizerRuntime:
                 self._publish_pose(est, m.header.stamp)
                 self._last_frame_stamp = est.stamp
                 self._publish_diagnostics()
-            self.get_logger().info(f"caught up {len(estimates)} of {len(frames)} frames dropped during a global search")
+            self.get_logger().info(f"caught up {len(estimates)} of {len(frames)} dropped frames")
             if len(estimates) < len(frames) or not estimates:
                 return
             after = frames[-1][1]
@@ -535,7 +552,7 @@ class LocalizerRuntime:
         frame = msg.header.frame_id
         if frame not in (s["sensor_frame"], s["base_frame"]):
             raise MalformedCloud(UNKNOWN_FRAME, f"frame_id {frame!r}, expected {s['sensor_frame']!r} or {s['base_frame']!r}")
-        points = cloud_to_xyz(msg)
+        points = cloud_to_xyz(msg, max_pixels=self.localizer.cfg.frame_max_pixels)
         return points if frame == s["sensor_frame"] else transform_points(self.T_sensor_base, points)
 
     def _publish_pose(self, est: Estimate, stamp: Any) -> None:

@@ -9,6 +9,8 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
+from fflogo_core.localization.localizer import decimation
+
 # PointField datatype constant -> numpy scalar type (byte order applied from is_bigendian)
 DATATYPES: dict[int, np.dtype] = {
     PointField.INT8: np.dtype(np.int8),
@@ -92,10 +94,14 @@ def _packed_records(msg: Any) -> np.ndarray:
     return np.ascontiguousarray(rows).reshape(-1)
 
 
-def cloud_to_xyz(msg: Any, drop_invalid: bool = True) -> np.ndarray:
-    """(N,3) float64 points of a PointCloud2; drop NaN/Inf/all-zero points; raise MalformedCloud when unreadable."""
+def cloud_to_xyz(msg: Any, drop_invalid: bool = True, max_pixels: int = 0) -> np.ndarray:
+    """(N,3) float64 points of a PointCloud2; drop NaN/Inf/all-zero points; an organised cloud decimated to every k-th
+    row and column first (localizer.decimation; max_pixels 0: all); raise MalformedCloud when unreadable."""
     dtype = _xyz_dtype(msg)
     records = _packed_records(msg).view(dtype)
+    k = decimation(int(msg.height), int(msg.width), max_pixels)
+    if k > 1:  # strided views of the wire records: only the kept pixels are read
+        records = records.reshape(int(msg.height), int(msg.width))[::k, ::k].reshape(-1)
     cols = [records[name] for name in "xyz"]  # strided views in the wire type: no copy yet
     if drop_invalid:  # validity in the wire type, so that only the kept points are converted (35 % NaN at VGA)
         with np.errstate(invalid="ignore"):

@@ -92,6 +92,8 @@ class Recorder(Node):
         self.map_frame = map_frame
         self.transforms: list[tuple[float, str, np.ndarray]] = []  # (stamp s, child, T_map_child) the node published
         self.poses: dict[int, np.ndarray] = {}
+        self.sent: dict[int, float] = {}  # monotonic time each cloud was published, by header stamp
+        self.arrived: dict[int, float] = {}  # monotonic time the first pose for each stamp arrived
         self.diags: dict[int, dict[str, str]] = {}
         self.latest: dict[str, str] = {}
         self.map_received = False
@@ -117,7 +119,9 @@ class Recorder(Node):
     def _on_pose(self, msg: PoseStamped) -> None:
         """Keep the pose by its header stamp."""
         with self.cond:
-            self.poses[stamp_to_ns(msg.header.stamp)] = pose_msg_to_matrix(msg.pose)
+            stamp = stamp_to_ns(msg.header.stamp)
+            self.poses[stamp] = pose_msg_to_matrix(msg.pose)
+            self.arrived.setdefault(stamp, time.monotonic())
             self.cond.notify_all()
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
@@ -252,6 +256,8 @@ def _publish_frames(opts: ReplayOptions, drive: bagio.Drive, rec: Recorder, aliv
             (rec.odom_pub if topic == bagio.ODOM_TOPIC else rec.tf_pub).publish(raw)
             continue
         stamp = stamp_to_ns(deserialize_message(raw, PointCloud2).header.stamp)
+        with rec.cond:
+            rec.sent[stamp] = time.monotonic()
         rec.cloud_pub.publish(raw)
         stamps.append(stamp)
         if opts.rate <= 0 and not rec.wait_for(lambda s=stamp: s in rec.diags or not alive(), opts.frame_timeout):
@@ -297,6 +303,9 @@ def _rows(stamps: list[int], rec: Recorder, gt: dict[int, np.ndarray]) -> list[s
         d = rec.diags.get(s, {})
         r = scoring.FrameRow(index=i, stamp_ns=s, gt=_nearest(gt, gt_stamps, s), est=rec.poses.get(s))
         r.published = r.est is not None
+        r.sent_s = rec.sent.get(s, float("nan"))
+        if r.published and s in rec.arrived:
+            r.delay_ms = 1e3 * (rec.arrived[s] - r.sent_s)
         if d.get("last_outcome") == "malformed":
             r.status, r.failure = "malformed", d.get("reason", "")
         elif d:
@@ -376,6 +385,10 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
         transforms = list(rec.transforms)
     summary = scoring.summarize(rows)
     summary["odometry_published"] = odometry
+    jump = (drive.meta.get("kidnap") or {}).get("frame")
+    if jump is not None and opts.rate > 0 and len(stamps) > 1:
+        period = float(np.median(np.diff(stamps))) * 1e-9 / opts.rate  # wall seconds per frame
+        summary.update({f"kidnap_{k}": v for k, v in scoring.recovery(rows, int(jump), period).items()})
     dating = float(opts.overrides.get("transform_tolerance", _param_value(params, "transform_tolerance", 0.1)))
     summary.update(scoring.tf_lookup_errors(transforms, bagio.read_odometry(drive.bag) if odometry else [], gt, stamps,
                                             dating))

@@ -27,6 +27,8 @@ class FrameRow:
     fitness: float = float("nan")
     alignment_ms: float = float("nan")
     published: bool = False
+    delay_ms: float = float("nan")  # wall time from the cloud's publication to its pose's arrival (late poses too)
+    sent_s: float = float("nan")  # monotonic time the cloud was published
     est: np.ndarray | None = field(default=None, repr=False)
     gt: np.ndarray | None = field(default=None, repr=False)
 
@@ -50,8 +52,23 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(v, q)) if len(v) else float("nan")
 
 
+def recovery(rows: list[FrameRow], jump: int, frame_period_s: float) -> dict[str, float | int]:
+    """After a jump (kidnap) at frame `jump`: the first frame from it whose published pose is within GROSS_ERROR_M,
+    and when that pose arrived, in frame periods after the jump frame was published (by the clock: a frame placed
+    at once but published late counts when its pose arrived); -1 when none."""
+    sent = rows[jump].sent_s if jump < len(rows) else float("nan")
+    for r in rows[jump:]:
+        te = r.errors[0]
+        if r.published and math.isfinite(te) and te <= GROSS_ERROR_M:
+            after = (r.sent_s + r.delay_ms * 1e-3 - sent) / frame_period_s
+            return {"jump_frame": jump, "recovered_frame": r.index,
+                    "recovered_after_frames": round(after, 1) if math.isfinite(after) else -1}
+    return {"jump_frame": jump, "recovered_frame": -1, "recovered_after_frames": -1}
+
+
 def summarize(rows: list[FrameRow]) -> dict[str, float | int]:
-    """Frames, localized %, errors (median/p95/max), latency (p50/p95, tracking and global), gross errors."""
+    """Frames, localized %, errors (median/p95/max), latency (p50/p95, tracking and global; a pose's delay from
+    its cloud's publication), gross errors."""
     te = [r.errors[0] for r in rows if r.published]
     re = [r.errors[1] for r in rows if r.published]
     first = next((i for i, r in enumerate(rows) if r.published), None)
@@ -59,6 +76,7 @@ def summarize(rows: list[FrameRow]) -> dict[str, float | int]:
     lat = [r.alignment_ms for r in rows]
     track = [r.alignment_ms for r in rows if r.mode == "tracking"]
     glob = [r.alignment_ms for r in rows if r.mode == "global"]
+    delay = [r.delay_ms for r in rows if r.published]
     n = len(rows)
     return {
         "frames": n,
@@ -72,6 +90,7 @@ def summarize(rows: list[FrameRow]) -> dict[str, float | int]:
         "latency_p50_ms": _pct(lat, 50), "latency_p95_ms": _pct(lat, 95),
         "tracking_p50_ms": _pct(track, 50), "tracking_p95_ms": _pct(track, 95),
         "global_p50_ms": _pct(glob, 50), "global_max_ms": _pct(glob, 100),
+        "pose_delay_p50_ms": _pct(delay, 50), "pose_delay_p95_ms": _pct(delay, 95),
         "unanswered": sum(r.status == "unanswered" for r in rows),  # no answer from the node (lockstep: waited frame_timeout)
         "malformed": sum(r.status == "malformed" for r in rows),
         "flagged": sum(r.status in ("rejected", "lost") for r in rows),
@@ -90,14 +109,14 @@ def format_summary(summary: dict[str, float | int]) -> str:
 def write_csv(path: Path, rows: list[FrameRow]) -> Path:
     """Per-frame CSV: stamp, node status, scores, estimate and ground-truth poses, errors."""
     pose_cols = ["tx", "ty", "tz", "qx", "qy", "qz", "qw"]
-    header = ["index", "stamp", "status", "mode", "failure", "fitness", "alignment_ms", "published",
+    header = ["index", "stamp", "status", "mode", "failure", "fitness", "alignment_ms", "published", "delay_ms",
               *[f"est_{c}" for c in pose_cols], *[f"gt_{c}" for c in pose_cols], "te_m", "re_deg"]
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(header)
         for r in rows:
             base = [r.index, stamp_str(r.stamp_ns), r.status, r.mode, r.failure, r.fitness, r.alignment_ms,
-                    int(r.published)]
+                    int(r.published), r.delay_ms]
             w.writerow(base + _pose_cells(r.est) + _pose_cells(r.gt) + list(r.errors))
     return path
 

@@ -167,3 +167,26 @@ def test_odometry_buffer_interpolates_and_extrapolates_briefly() -> None:
     assert abs(half[0, 3] - 0.05) < 1e-9 and abs(np.degrees(np.arctan2(half[1, 0], half[0, 0])) - 2.5) < 1e-6
     dt, dr = pose_jump(buf.at(0.2), turn @ turn)
     assert dt < 1e-9 and dr < 1e-6
+
+
+def test_a_decimated_vga_frame_keeps_its_voxel_cells() -> None:
+    """A 640x480 view of a 6 x 8 x 3 m room, decimated to every 2nd row and column (frame_max_pixels), keeps >= 97 %
+    of the 0.1 m voxel cells within frame_max_range, and the organised and flattened inputs agree."""
+    from fflogo_core.localization.localizer import tracking_frame, valid_points
+
+    f, w, h = 525.0, 640, 480
+    u, v = np.meshgrid((np.arange(w) - w / 2 + 0.5) / f, (np.arange(h) - h / 2 + 0.5) / f)
+    rays = np.stack([u, v, np.ones_like(u)], axis=-1)  # camera optical frame: z forward, y down
+    eye = np.array([0.5, 1.4, 1.0])  # in the room box [-3, 3] x [-1.6, 1.4] (y down) x [-1, 7]
+    lo, hi = np.array([-3.0, -1.6, -1.0]), np.array([3.0, 1.4, 7.0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(rays > 0, (hi - eye) / rays, (lo - eye) / rays)
+    pts = rays * np.nanmin(np.where(t > 0, t, np.inf), axis=-1, keepdims=True)
+    c = LocalizerConfig()
+    full = valid_points(pts, LocalizerConfig(frame_max_pixels=0))
+    dec = valid_points(pts, c)
+    assert len(dec) < 0.3 * len(full)
+    np.testing.assert_array_equal(valid_points(pts[::2, ::2].reshape(-1, 3), c), dec)
+    cells = [{tuple(k) for k in np.floor(p / c.frame_voxel).astype(int)} for p in (full, dec)]
+    assert len(cells[1] & cells[0]) >= 0.97 * len(cells[0])
+    assert len(tracking_frame(dec, c).points) == c.max_track_points

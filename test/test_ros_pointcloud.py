@@ -176,3 +176,20 @@ def test_to_time() -> None:
     assert (t.sec, t.nanosec) == (2, 123)
     t = pc.to_time(3.25)
     assert (t.sec, t.nanosec) == (3, 250_000_000)
+
+
+def test_organised_cloud_decimated_to_every_kth_row_and_column() -> None:
+    """max_pixels picks k (VGA 2, 720p 4) and the parser reads only those pixels, row padding and NaN handled."""
+    from fflogo_core.localization.localizer import decimation
+
+    assert [decimation(h, w, 80_000) for h, w in ((480, 640), (720, 1280), (376, 672), (90, 120), (1, 10**6))] == [2, 4, 2, 1, 1]
+    assert decimation(480, 640, 0) == 1
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(1.0, 5.0, (9, 10, 3))
+    pts[0, 2] = np.nan  # a kept pixel (row 0, column 2) that is invalid
+    msg = pc.xyz_to_cloud(pts, "cam", row_padding=12)
+    got = pc.cloud_to_xyz(msg, max_pixels=25)  # k = 2: 5 x 5 pixels
+    want = pts[::2, ::2].reshape(-1, 3)
+    want = want[np.isfinite(want).all(axis=1)]
+    np.testing.assert_allclose(got, want.astype(np.float32).astype(np.float64))
+    assert len(pc.cloud_to_xyz(msg)) == 89  # max_pixels 0: every valid pixel

@@ -67,3 +67,49 @@ def test_an_unconfirmed_pose_is_caught_up_through_frames_dropped_meanwhile() -> 
     rt._catch_up(0.5)
     assert rt.localizer.seen == [[1.0, 2.0, 3.0], [4.0, 5.0]]  # the second round reaches the newest frame
     assert sorted(rt._held) == [1.0, 2.0, 3.0, 4.0, 5.0]  # each published once the pose is confirmed
+
+
+class _TrackingLocalizer:
+    """Stands in for a tracking Localizer: every frame it is given is tracked (one estimate each)."""
+
+    confirming = False
+
+    def __init__(self) -> None:
+        self.seen: list[list[float]] = []
+
+    def catch_up(self, frames: list) -> list:
+        self.seen.append([stamp for _, stamp, _ in frames])
+        return [SimpleNamespace(fitness=0.9, latency=0.01, stamp=stamp) for _, stamp, _ in frames]
+
+
+def _tracking_runtime(stamps: tuple[int, ...]):
+    """A runtime whose backlog holds clouds at stamps, publishing into a list."""
+    rt = object.__new__(LocalizerRuntime)
+    rt._backlog, rt._backlog_lock, rt._held = deque(stamps and [_cloud(s) for s in stamps], maxlen=30), threading.Lock(), {}
+    rt._stamp_verdict = lambda stamp, last: "ok"
+    rt._sensor_points = lambda msg: np.zeros((10, 3))
+    rt._odometry_at = lambda t, wait=False: None
+    rt.published = []
+    rt._publish_pose = lambda est, stamp: rt.published.append(stamp.sec)
+    rt._publish_diagnostics = lambda: None
+    rt.stats = SimpleNamespace(on_caught_up=lambda *a: None)
+    rt.get_logger = lambda: SimpleNamespace(info=lambda *a, **k: None)
+    rt.localizer = _TrackingLocalizer()
+    return rt
+
+
+def test_tracking_catches_up_the_frames_before_the_next_one_and_keeps_the_newer() -> None:
+    rt = _tracking_runtime((1, 2, 3, 5, 6))  # 4 is the frame the worker took; 5, 6 were dropped after it arrived
+    rt._catch_up(1.5, rounds=1, before=4.0, limit=3)
+    assert rt.localizer.seen == [[2.0, 3.0]]  # newer than the last handled frame (1.5), older than this one
+    assert rt.published == [2, 3] and rt._last_frame_stamp == 3.0
+    assert [m.header.stamp.sec for m in rt._backlog] == [5, 6]  # for the frame after this one
+
+
+def test_tracking_catch_up_takes_only_the_newest_limit_frames() -> None:
+    rt = _tracking_runtime((1, 2, 3, 4))
+    rt._catch_up(0.5, rounds=1, before=5.0, limit=2)
+    assert rt.localizer.seen == [[3.0, 4.0]] and len(rt._backlog) == 0
+    rt = _tracking_runtime((1, 2))
+    rt._catch_up(0.5, rounds=1, before=5.0, limit=0)
+    assert rt.localizer.seen == [] and rt.published == []

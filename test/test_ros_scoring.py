@@ -46,3 +46,23 @@ def test_outputs(tmp_path: Path) -> None:
     assert lines[0].split()[0] == "1700000000.100000001" and lines[0].split()[-1] == "1.000000000"
     scoring.plot_trajectory(tmp_path / "t.png", rows, np.random.default_rng(0).uniform(0, 1, (100, 2)), "x")
     assert (tmp_path / "t.png").stat().st_size > 10_000
+
+
+def test_recovery_after_a_jump_counts_when_the_good_pose_arrived() -> None:
+    """The first pose within 0.3 m from the jump frame on, timed from the jump frame's publication (10 Hz)."""
+    rows = _rows()
+    for r in rows:
+        r.sent_s = 100.0 + 0.1 * r.index
+        r.delay_ms = 50.0
+    rows[6].delay_ms = 900.0  # frame 6 placed right but published 0.9 s after it was sent (a late confirmation)
+    for r in rows[3:6]:
+        r.est, r.published = None, False  # frames 3-5 not posed; frame 5 would be 0.5 m off anyway
+    got = scoring.recovery(rows, 3, 0.1)
+    assert got["recovered_frame"] == 6 and abs(got["recovered_after_frames"] - 12.0) < 1e-6  # 0.3 s + 0.9 s
+    rows[5].est, rows[5].published = rows[6].gt.copy(), True  # frame 5 posed, but 0.5 m off: not a recovery
+    rows[5].est[0, 3] += 0.5
+    assert scoring.recovery(rows, 3, 0.1)["recovered_frame"] == 6
+    none = scoring.recovery([r for r in rows if r.index < 6], 3, 0.1)
+    assert none["recovered_frame"] == -1 and none["recovered_after_frames"] == -1
+    s = scoring.summarize(rows)
+    assert s["pose_delay_p50_ms"] == 50.0

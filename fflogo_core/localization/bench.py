@@ -45,12 +45,14 @@ class Drive:
 
 
 def pointcloud2_xyz(msg: object) -> np.ndarray:
-    """(N,3) float64 x,y,z of a little/big-endian PointCloud2 by field offsets (invalid rows kept)."""
+    """Float64 x,y,z of a little/big-endian PointCloud2 by field offsets (invalid rows kept): (H,W,3) when organised
+    (height > 1), else (N,3)."""
     offs = {f.name: f.offset for f in msg.fields}
     n = msg.width * msg.height
     buf = np.frombuffer(bytes(msg.data), dtype=np.uint8)[: n * msg.point_step].reshape(n, msg.point_step)
     dt = np.dtype(">f4" if msg.is_bigendian else "<f4")
-    return np.stack([buf[:, offs[k]:offs[k] + 4].copy().view(dt)[:, 0] for k in ("x", "y", "z")], axis=1).astype(np.float64)
+    pts = np.stack([buf[:, offs[k]:offs[k] + 4].copy().view(dt)[:, 0] for k in ("x", "y", "z")], axis=1).astype(np.float64)
+    return pts.reshape(msg.height, msg.width, 3) if msg.height > 1 else pts
 
 
 def read_drive(bag: str | Path, max_frames: int | None = None) -> Drive:

@@ -29,6 +29,11 @@ class LocalizerConfig:
     # Stereo depth noise grows with range^2; beyond ~8 m a 12 cm-baseline camera is worse than 0.3 m, so cut there.
     frame_min_range: float = 0.3
     frame_max_range: float = 8.0
+    # An organised frame (H, W) is decimated to every k-th row and column, the smallest k that leaves at most this
+    # many pixels (a driver's decimation filter): VGA k=2, 720p k=4. A 0.1 m voxel at 8 m spans ~6 pixels of a VGA
+    # camera, 4 of them decimated, so the voxel grid keeps its cells at a quarter (720p: a sixteenth) of the cost.
+    # 0 = every pixel.
+    frame_max_pixels: int = 80_000
     # Tracking voxel: 0.1 m keeps a 640x480 frame to a few thousand points, which bounds the ICP cost per iteration.
     frame_voxel: float = 0.1
     # Random (fixed-seed) subsample cap: ICP cost is linear in it; 2000 points pin a pose far below 1 cm.

@@ -66,9 +66,25 @@ class Estimate:
         return self.status == "tracking"
 
 
+def decimation(height: int, width: int, max_pixels: int) -> int:
+    """The smallest k for which every k-th row and column of an organised height x width frame is at most max_pixels
+    pixels (1 when max_pixels <= 0 or the frame is one row: unorganised)."""
+    if max_pixels <= 0 or height <= 1:
+        return 1
+    k = 1
+    while -(-height // k) * -(-width // k) > max_pixels:
+        k += 1
+    return k
+
+
 def valid_points(points: np.ndarray, c: LocalizerConfig) -> np.ndarray:
-    """Valid sensor-frame points within [frame_min_range, frame_max_range]."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    """Valid sensor-frame points within [frame_min_range, frame_max_range]; an organised (H,W,3) frame is decimated
+    first (frame_max_pixels), (N,3) points are taken as they are."""
+    pts = np.asarray(points)
+    if pts.ndim == 3:
+        k = decimation(pts.shape[0], pts.shape[1], c.frame_max_pixels)
+        pts = pts[::k, ::k]
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
     with np.errstate(over="ignore", invalid="ignore"):
         r2 = np.einsum("ij,ij->i", pts, pts)  # NaN / Inf rows compare False below; (0,0,0) rows are r2 = 0
     return pts[(r2 >= c.frame_min_range**2) & (r2 <= c.frame_max_range**2) & (r2 > 0.0)]
@@ -187,10 +203,10 @@ class Localizer:
             return est
 
     def catch_up(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> list[Estimate]:
-        """Track quickly through frames that arrived while a global search ran (oldest first; point-to-plane ICP from
-        the prediction, the tracking gate and fitness_drop_ratio of the recent fitness, or the full tracking path for
-        a frame more than reacquire_gap after the last pose), so that the next frame is tracked from a fresh pose, not
-        one seconds old. Stops at the first frame that is rejected; returns the estimates made."""
+        """Track quickly through frames dropped while the node was busy (a global search, a slow frame), oldest first:
+        point-to-plane ICP from the prediction, the tracking gate and fitness_drop_ratio of the recent fitness, or the
+        full tracking path for a frame more than reacquire_gap after the last pose; so that the next frame is tracked
+        from a fresh pose, not one seconds old. Stops at the first frame that is rejected; returns the estimates made."""
         c = self.cfg
         out: list[Estimate] = []
         with self._lock:
