@@ -84,6 +84,7 @@ fflogo_localizer:
       ff_tracking_seeds: 32  # LocalizerConfig.ff_tracking_seeds (see its comment in fflogo_core)
       ff_hypotheses: 8  # FF per frame: coarse poses scored next to the prediction
       ff_min_gain: 0.05  # FF per frame: a coarse pose replaces the prediction only when it fits this much better
+      still_start: true  # LocalizerConfig.still_start (see its comment in fflogo_core)
       logo_patch_points: 150  # LOGO per frame: most points per key-region patch ICP (0 = all)
       icp_max_distance: 0.3  # tracking ICP correspondence distance (m)
       icp_max_iterations: 6  # tracking ICP iterations

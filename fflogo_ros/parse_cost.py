@@ -4,8 +4,9 @@
 
 Builds organised clouds at 640x480 and 1280x720 as ZED / RealSense drivers publish them (float32 x,y,z + packed
 rgb, NaN where stereo found no match, here 35 % of the pixels), serialises them as CDR (what a subscriber
-receives), and times deserialisation, `cloud_to_xyz` (field offsets, numpy only) and the Localizer's frame
-preprocessing (range cut, voxel grid, subsample) separately; prints p50 / p95 in ms.
+receives), and times deserialisation, `cloud_to_xyz` (field offsets, numpy only; every pixel, and decimated to
+`frame_max_pixels` as the node reads it) and the Localizer's frame preprocessing (range cut, voxel grid, subsample)
+separately; prints p50 / p95 in ms.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 
 from fflogo_core.localization import LocalizerConfig
-from fflogo_core.localization.localizer import tracking_frame, valid_points
+from fflogo_core.localization.localizer import decimation, tracking_frame, valid_points
 
 from .pointcloud import cloud_to_xyz, xyz_to_cloud
 
@@ -47,23 +48,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=30)
     args = ap.parse_args(argv)
     cfg = LocalizerConfig()
-    print("| resolution | message | deserialise (ms) | cloud_to_xyz (ms) | frame preprocessing (ms) | points -> tracking points |")
-    print("|---|---|---|---|---|---|")
+    print("| resolution | message | pixels read | deserialise (ms) | cloud_to_xyz (ms) | frame preprocessing (ms) | "
+          "points -> tracking points |")
+    print("|---|---|---|---|---|---|---|")
     for w, h in RESOLUTIONS:
         raw = serialize_message(camera_cloud(w, h))
-        t_de, t_xyz, t_pre = [], [], []
-        for _ in range(args.repeat):
-            t = time.perf_counter()
-            msg = deserialize_message(raw, PointCloud2)
-            t_de.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            pts = cloud_to_xyz(msg)
-            t_xyz.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            frame = tracking_frame(valid_points(pts, cfg), cfg)
-            t_pre.append(time.perf_counter() - t)
-        print(f"| {w}x{h} | {len(raw) / 1e6:.1f} MB | {_pct(t_de)} | {_pct(t_xyz)} | {_pct(t_pre)} | "
-              f"{len(pts)} -> {len(frame.points)} |")
+        for max_pixels in (0, cfg.frame_max_pixels):
+            t_de, t_xyz, t_pre = [], [], []
+            for _ in range(args.repeat):
+                t = time.perf_counter()
+                msg = deserialize_message(raw, PointCloud2)
+                t_de.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                pts = cloud_to_xyz(msg, max_pixels=max_pixels)
+                t_xyz.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                frame = tracking_frame(valid_points(pts, cfg), cfg)
+                t_pre.append(time.perf_counter() - t)
+            k = decimation(h, w, max_pixels)
+            read = "every pixel" if k == 1 else f"1 in {k} rows and columns"
+            print(f"| {w}x{h} | {len(raw) / 1e6:.1f} MB | {read} | {_pct(t_de)} | {_pct(t_xyz)} | {_pct(t_pre)} | "
+                  f"{len(pts)} -> {len(frame.points)} |")
     return 0
 
 

@@ -227,6 +227,22 @@ def test_catch_up_after_a_gap_runs_the_full_tracking_path(localizer_factory, sce
     assert all(registration_errors(e.pose, T)[1] < 0.05 for e, (_, T) in zip(out, later))
 
 
+@pytest.mark.parametrize("still", [True, False])
+def test_catch_up_after_a_spin_that_stopped_starts_from_the_last_pose(localizer_factory, scene: SyntheticScene,
+                                                                     still: bool) -> None:
+    """The velocity from a gap that spanned a spin (115 deg/s) overshoots a frame whose robot has stopped turning by
+    11 deg, beyond ICP's reach; with still_start the last pose fits better and the frame is tracked from it."""
+    loc, later, frames, rng = _placed_then_dropped(localizer_factory(still_start=still), scene)
+    loc.motion.twist = np.array([0.0, 0.0, 0.0, 0.0, 0.0, -2.0])  # rad/s about z, as the spin left it
+    stamp = loc.motion.stamp + 0.1
+    T = loc.motion.pose.copy()  # the robot stood still meanwhile
+    out = loc.catch_up([(scene.frame(T, rng), stamp, None)])
+    if still:
+        assert len(out) == 1 and registration_errors(out[0].pose, T)[1] < 0.05
+    else:
+        assert not out or registration_errors(out[0].pose, T)[0] > 5.0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("veto", ["default", None])
 def test_sudden_input_jumps_never_accept_an_alias(analytic_demo: Path, veto: str | None) -> None:

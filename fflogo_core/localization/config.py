@@ -80,6 +80,9 @@ class LocalizerConfig:
     # An FF pose replaces the prediction as LOGO's start only when its fitness is this much higher: where fitness is
     # flat (a corridor, one wall) a noise-level gain let a pose 0.24 m off win on the kidnap drive, and LOGO held it.
     ff_min_gain: float = 0.05
+    # The last pose competes as a start too (with the same gain): after a gap in a turn that slows down (a spin in
+    # place), constant velocity overshoots the next frame by 10 deg and more, beyond ICP's reach.
+    still_start: bool = True
     # LOGO per frame: each key-region patch's ICP runs on at most this many of its points (0: all). A patch pose
     # needs a few hundred points; the fused pose is then polished on the whole frame (registration.logo_polish).
     logo_patch_points: int = 150

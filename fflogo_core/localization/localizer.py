@@ -232,7 +232,7 @@ class Localizer:
                         break
                 else:
                     args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
-                    T = icp_point_to_plane(self.map, frame, prediction, *args)
+                    T = icp_point_to_plane(self.map, frame, self._still_or(frame, prediction), *args)
                     al = score(self.map, frame, T, c.eval_distance)
                     if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
                                 al.covariance).accepted:
@@ -431,16 +431,33 @@ class Localizer:
                 T = T_alt if fits[1] > fits[0] else T
         return T
 
+    def _still(self, prediction: np.ndarray) -> list[np.ndarray]:
+        """[the last pose] when the motion model moves the prediction away from it, else []: after a gap in a turn
+        that slows down (a spin in place), the velocity of the gap overshoots the next frame by 10 deg and more."""
+        last = self.motion.pose
+        if not self.cfg.still_start or last is None or np.allclose(last, prediction, atol=1e-9):
+            return []
+        return [last]
+
+    def _still_or(self, frame: FramePoints, prediction: np.ndarray) -> np.ndarray:
+        """The last pose when it fits better than the prediction by ff_min_gain (see _still), else the prediction."""
+        still = self._still(prediction)
+        if not still:
+            return prediction
+        probe = frame.points[:: max(1, len(frame.points) // 500)]
+        fits = [self.map.fitness(probe, T, self.cfg.eval_distance) for T in (prediction, still[0])]
+        return still[0] if fits[1] >= fits[0] + self.cfg.ff_min_gain else prediction
+
     def _ff_start(self, frame: FramePoints, prediction: np.ndarray) -> np.ndarray:
-        """The best-fitting (at eval_distance) of the prediction and the FF coarse poses; an FF pose must beat the
-        prediction by ff_min_gain."""
+        """The best-fitting (at eval_distance) of the prediction, the FF coarse poses and the last pose (_still); an
+        FF pose or the last one must beat the prediction by ff_min_gain."""
         c = self.cfg
         ff_frame = self._ff_frame(frame)
         if ff_frame is None:
             return prediction
         # with odometry, the constant-velocity prediction competes too (wheel slip makes the odometry delta wrong)
         preds = [prediction] + ([self._velocity_prediction] if self._velocity_prediction is not None else [])
-        cands = preds + self.engine.tracking_hypotheses(ff_frame, prediction, c.ff_hypotheses)
+        cands = preds + self.engine.tracking_hypotheses(ff_frame, prediction, c.ff_hypotheses) + self._still(prediction)
         probe = frame.points[:: max(1, len(frame.points) // 500)]  # ~500 points rank the candidates
         fits = [self.map.fitness(probe, T, c.eval_distance) for T in cands]
         base = int(np.argmax(fits[:len(preds)]))
