@@ -24,6 +24,8 @@ class FakeNode:
         self.cond = threading.Condition()
         self.diags: dict[int, dict[str, str]] = {}
         self.poses: dict[int, np.ndarray] = {}
+        self.sent: dict[int, float] = {}  # as the Recorder: publication times, pose arrival times
+        self.arrived: dict[int, float] = {}
         self.silent = silent
         self.cloud_pub = self
         self.odom_pub = self.tf_pub = None  # the drive has no odometry
