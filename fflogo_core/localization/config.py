@@ -31,8 +31,8 @@ class LocalizerConfig:
     frame_max_range: float = 8.0
     # An organised frame (H, W) is decimated to every k-th row and column, the smallest k that leaves at most this
     # many pixels (a driver's decimation filter): VGA k=2, 720p k=4. A 0.1 m voxel at 8 m spans ~6 pixels of a VGA
-    # camera, 4 of them decimated, so the voxel grid keeps its cells at a quarter (720p: a sixteenth) of the cost.
-    # 0 = every pixel.
+    # camera (f ~525 px), 3 once decimated (720p, f ~700 px: ~9, then 2), so the voxel grid keeps its cells at a
+    # quarter (720p: a sixteenth) of the reading cost. 0 = every pixel.
     frame_max_pixels: int = 80_000
     # Tracking voxel: 0.1 m keeps a 640x480 frame to a few thousand points, which bounds the ICP cost per iteration.
     frame_voxel: float = 0.1
