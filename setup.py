@@ -9,7 +9,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["fflogo_core", "fflogo_core.*", "fflogo_ros", "fflogo_ros.*"]),
-    package_data={"fflogo_core": ["weights/*.pt"]},
+    package_data={"fflogo_core": ["weights/*.pt"], "fflogo_ros": ["*.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

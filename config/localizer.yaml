@@ -18,7 +18,7 @@ fflogo_localizer:
       input: "/stereo/points"  # input sensor_msgs/PointCloud2 (QoS: input_qos.*)
     input_qos:
       reliability: "auto"  # input QoS reliability: 'auto' (reliable when every publisher of topics.input offers it, as camera drivers do by default, else best effort; re-checked every second), 'reliable' or 'best_effort'. Large clouds (VGA, 720p) are lost over best effort; a reliable subscriber cannot hear a best-effort publisher
-      depth: 1  # input queue depth (keep last); the worker takes the newest cloud anyway
+      depth: 3  # input queue depth (keep last): 3 holds the clouds that arrive while the executor is busy (1 lost 13-38 % of 720p clouds from a publisher with Fast DDS's default socket buffers); the worker queue takes it from there
     worker_queue_depth: 2  # clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest
     catch_up_frames: 30  # dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up
     catch_up_tracking_frames: 3  # while tracking, the frames dropped while the last frame was registered (the newest this many of them) are tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: they stay unposed

@@ -47,7 +47,9 @@ NODE_PARAMS: tuple[Param, ...] = (
           "do by default, else best effort; re-checked every second), 'reliable' or 'best_effort'. Large clouds "
           "(VGA, 720p) are lost over best effort; a reliable subscriber cannot hear a best-effort publisher",
           ("auto", "reliable", "best_effort")),
-    Param("input_qos.depth", 1, "input queue depth (keep last); the worker takes the newest cloud anyway"),
+    Param("input_qos.depth", 3,
+          "input queue depth (keep last): 3 holds the clouds that arrive while the executor is busy (1 lost 13-38 % "
+          "of 720p clouds from a publisher with Fast DDS's default socket buffers); the worker queue takes it from there"),
     Param("worker_queue_depth", 2,
           "clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower "
           "than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest"),

@@ -35,7 +35,7 @@ from sensor_msgs.msg import PointCloud2
 
 from fflogo_core.io import read_cloud
 
-from . import bagio, scoring
+from . import bagio, dds, scoring
 from . import tf as tf_io
 from .convert import pose_msg_to_matrix, stamp_to_ns, stamp_to_sec
 from .diagnostics import values_of
@@ -67,6 +67,9 @@ class ReplayOptions:
     publish_reliability: str = "reliable"  # QoS of the replayed clouds: 'reliable' (camera drivers' default) or 'best_effort'
     odometry: bool = True  # also publish the bag's wheel odometry (/odom, odom -> base_link on /tf) when it has some
     env: dict[str, str] = field(default_factory=dict)  # extra environment of the node process
+    # Fast DDS profile of both participants (the replay's publisher, which stands in for the camera driver, and the
+    # node): 'bundled' = fflogo_ros/fastdds_large_clouds.xml unless the environment names one, 'none', or a path
+    fastdds_profile: str = "bundled"
 
 
 @dataclass
@@ -347,6 +350,9 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
     gt = bagio.read_ground_truth(drive.bag)
     domain = opts.domain_id if opts.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID") or
                                                                      random.SystemRandom().randint(10, 100))
+    # Fast DDS reads the profile when a process creates its first participant: later replays in one process keep
+    # the first one's (the tests set it once, in conftest)
+    os.environ.update(dds.profile_env(opts.fastdds_profile, os.environ))
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain), **opts.env}
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     opts.out.mkdir(parents=True, exist_ok=True)

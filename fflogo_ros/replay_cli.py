@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not publish the bag's wheel odometry (/odom, /tf), so the node runs without it")
     parser.add_argument("--publish-qos", choices=["reliable", "best_effort"], default="reliable",
                         help="reliability of the replayed clouds (camera drivers publish reliable by default)")
+    parser.add_argument("--fastdds-profile", default="bundled", metavar="bundled|none|PATH",
+                        help="Fast DDS XML profile of the replay's publisher and the node: 'bundled' (fflogo's 4 MB "
+                             "socket buffers, unless FASTRTPS_DEFAULT_PROFILES_FILE names one), 'none', or a file")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS_DOMAIN_ID of the replay (default: $ROS_DOMAIN_ID, else a random one)")
 
@@ -55,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
                          node_cmd=shlex.split(args.node_cmd) if args.node_cmd else None, overrides=overrides,
                          use_bag_map=not args.no_bag_map, use_bag_extrinsic=not args.no_bag_extrinsic,
                          domain_id=args.domain_id, frame_timeout=args.frame_timeout,
-                         publish_reliability=args.publish_qos, odometry=not args.no_odometry)
+                         publish_reliability=args.publish_qos, odometry=not args.no_odometry,
+                         fastdds_profile=args.fastdds_profile)
     result = run_replay(opts)
     print(format_summary(result.summary))
     for name, path in result.files.items():

@@ -6,9 +6,14 @@ import random
 
 import pytest
 
+from fflogo_ros.dds import profile_env
+
 # Set before any test imports rclpy: several engineers' test runs share this machine's loopback.
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(10, 100)))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# fflogo's Fast DDS profile (4 MB socket buffers, for VGA / 720p clouds), as the replay tool applies it; Fast DDS
+# reads it once per process, when the first participant is created
+os.environ.update(profile_env("bundled", os.environ))
 
 
 def pytest_configure(config: pytest.Config) -> None:
