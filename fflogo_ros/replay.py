@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -341,6 +342,14 @@ def _write_outputs(out: Path, rows: list[scoring.FrameRow], summary: dict[str, A
     return files
 
 
+def replay_env(opts: ReplayOptions, domain: int, environ: Mapping[str, str]) -> tuple[dict[str, str], dict[str, str]]:
+    """(variables the replay's own process sets: the Fast DDS profile, the node process's whole environment)."""
+    own = dds.profile_env(opts.fastdds_profile, environ)
+    env = {**environ, **own, "ROS_DOMAIN_ID": str(domain), **opts.env}
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return own, env
+
+
 def run_replay(opts: ReplayOptions) -> ReplayResult:
     """Replay a bag through the node and score it (see the module docstring)."""
     drive = bagio.find_drive(opts.bag)
@@ -352,9 +361,8 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
                                                                      random.SystemRandom().randint(10, 100))
     # Fast DDS reads the profile when a process creates its first participant: later replays in one process keep
     # the first one's (the tests set it once, in conftest)
-    os.environ.update(dds.profile_env(opts.fastdds_profile, os.environ))
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain), **opts.env}
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    own, env = replay_env(opts, domain, os.environ)
+    os.environ.update(own)
     opts.out.mkdir(parents=True, exist_ok=True)
     cmd = _node_command(opts, drive, params, gt)
     log.info("replay %s (%d GT poses), domain %d: %s", drive.bag, len(gt), domain, " ".join(cmd))

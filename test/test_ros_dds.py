@@ -32,3 +32,18 @@ def test_none_blanks_both_variables_and_a_path_must_exist(tmp_path):
     assert dds.profile_env(str(mine), {})["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(mine.resolve())
     with pytest.raises(ValueError, match="no such file"):
         dds.profile_env(str(tmp_path / "missing.xml"), {})
+
+
+def test_replay_gives_its_publisher_and_the_node_the_same_profile(tmp_path):
+    from fflogo_ros.replay import ReplayOptions, replay_env
+
+    opts = ReplayOptions(bag=tmp_path, out=tmp_path / "out")
+    own, env = replay_env(opts, 42, {"PATH": "/bin"})
+    assert own == {"FASTRTPS_DEFAULT_PROFILES_FILE": str(dds.PROFILE)}
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(dds.PROFILE) and env["ROS_DOMAIN_ID"] == "42"
+    assert env["PATH"] == "/bin" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    opts.fastdds_profile = "none"
+    own, env = replay_env(opts, 42, {"FASTRTPS_DEFAULT_PROFILES_FILE": str(dds.PROFILE)})
+    assert own["FASTRTPS_DEFAULT_PROFILES_FILE"] == "" == env["FASTRTPS_DEFAULT_PROFILES_FILE"]
+    opts.env = {"FASTRTPS_DEFAULT_PROFILES_FILE": "/node/only.xml"}  # an explicit node environment wins
+    assert replay_env(opts, 42, {})[1]["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/node/only.xml"
