@@ -56,10 +56,11 @@ NODE_PARAMS: tuple[Param, ...] = (
     Param("catch_up_frames", 30,
           "dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest "
           "frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up"),
-    Param("catch_up_tracking_frames", 3,
+    Param("catch_up_tracking_frames", 6,
           "while tracking, the frames dropped while the last frame was registered (the newest this many of them) are "
           "tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: "
-          "they stay unposed"),
+          "they stay unposed. 6 covers a 0.3-0.4 s fallback at 10-15 Hz (3 left 52-72 % posed on a warehouse drive, 6 "
+          "70.5-85.5 %)"),
     Param("map_descriptor_cache", True,
           "cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the "
           "descriptor settings change); false computes them at every start"),
