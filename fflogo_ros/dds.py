@@ -7,7 +7,6 @@ from pathlib import Path
 
 PROFILE = Path(__file__).with_name("fastdds_large_clouds.xml")
 PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")  # Fast DDS 2.x reads either
-CHOICES = ("bundled", "none")  # or a path to the user's own XML profile
 
 
 def profile_env(choice: str, env: Mapping[str, str]) -> dict[str, str]:

@@ -343,7 +343,7 @@ def _write_outputs(out: Path, rows: list[scoring.FrameRow], summary: dict[str, A
 
 
 def replay_env(opts: ReplayOptions, domain: int, environ: Mapping[str, str]) -> tuple[dict[str, str], dict[str, str]]:
-    """(variables the replay's own process sets: the Fast DDS profile, the node process's whole environment)."""
+    """(the Fast DDS profile variables the replay's own process sets, the node process's whole environment)."""
     own = dds.profile_env(opts.fastdds_profile, environ)
     env = {**environ, **own, "ROS_DOMAIN_ID": str(domain), **opts.env}
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
