@@ -163,6 +163,8 @@ fflogo_localizer:
       lgr_group_size: 16  # RegistrationConfig.lgr_group_size (see its comment in fflogo_core)
       lgr_refine_iterations: 5  # RegistrationConfig.lgr_refine_iterations (see its comment in fflogo_core)
       coarse_hypotheses: 32  # RegistrationConfig.coarse_hypotheses (see its comment in fflogo_core)
+      coarse_fitness_candidates: 0  # RegistrationConfig.coarse_fitness_candidates (see its comment in fflogo_core)
+      coarse_fitness_points: 300  # RegistrationConfig.coarse_fitness_points (see its comment in fflogo_core)
       coarse_ransac_candidate: true  # RegistrationConfig.coarse_ransac_candidate (see its comment in fflogo_core)
       distinct_rotation_deg: 5.0  # RegistrationConfig.distinct_rotation_deg (see its comment in fflogo_core)
       distinct_translation_factor: 3.0  # RegistrationConfig.distinct_translation_factor (see its comment in fflogo_core)

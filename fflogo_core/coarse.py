@@ -8,7 +8,7 @@ import numpy as np
 import open3d as o3d
 
 from .features.base import Cloud
-from .geometry import rotation_error_deg, to_o3d, transform_points
+from .geometry import KnnIndex, rotation_error_deg, to_o3d, transform_points
 from .refine import icp_point_to_plane
 from .verify import FreeSpace, free_space_for, scoring_source, select_hypothesis
 
@@ -157,20 +157,49 @@ def distinct(hyps: list[np.ndarray], limit: int, min_rotation_deg: float, min_tr
     return kept
 
 
+def quick_fitness(hyps: np.ndarray, source: np.ndarray, target: Cloud, distance: float, points: int) -> np.ndarray:
+    """(B,) share of source (evenly thinned to points) within distance of target under each of hyps (B,4,4)."""
+    if 0 < points < len(source):
+        source = source[np.linspace(0, len(source) - 1, points).astype(np.int64)]
+    if not len(source) or not len(target.points):
+        return np.zeros(len(hyps))
+    moved = np.einsum("bij,nj->bni", hyps[:, :3, :3], source) + hyps[:, None, :3, 3]
+    _, dist = KnnIndex(target.points).query(moved.reshape(-1, 3), 1)
+    return (dist[:, 0] < distance).reshape(len(hyps), -1).mean(axis=1)
+
+
 def coarse_candidates(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
                       limit: int | None = None) -> list[np.ndarray]:
     """Distinct coarse hypotheses (RANSAC's first when enabled, then local groups by loss), refitted on their
     inliers, at most limit (default config.coarse_hypotheses); unscored."""
+    return candidates_and_extras(src, dst, threshold, config, limit)[0]
+
+
+def candidates_and_extras(src: np.ndarray, dst: np.ndarray, threshold: float, config: "RegistrationConfig",  # noqa: F821
+                          limit: int | None = None, quick: tuple[Cloud, Cloud] | None = None
+                          ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """coarse_candidates, and with quick (source, target clouds) up to config.coarse_fitness_candidates more distinct
+    local groups, refitted: the best by quick_fitness among those the loss left out (a right group explains few of
+    the matches when most lie on repeated structure)."""
     hyps, loss = lgr_hypotheses(src, dst, threshold, config.lgr_num_seeds, config.lgr_group_size)
     ranked = [hyps[i] for i in np.argsort(loss, kind="stable")]
     if config.coarse_ransac_candidate:
         ranked.insert(0, ransac_coarse(src, dst, threshold, config.ransac_max_iterations, config.ransac_confidence,
                                        config.ransac_edge_ratio, config.seed))
-    keep = distinct(ranked, config.coarse_hypotheses if limit is None else limit, config.distinct_rotation_deg,
-                    config.distinct_translation_factor * config.voxel_size)
+    min_t = config.distinct_translation_factor * config.voxel_size
+    keep = distinct(ranked, config.coarse_hypotheses if limit is None else limit, config.distinct_rotation_deg, min_t)
     if not keep:
-        return []
-    return list(refit_batch(np.array([ranked[i] for i in keep]), src, dst, threshold, config.lgr_refine_iterations))
+        return [], []
+    chosen = [ranked[i] for i in keep]
+    extra: list[np.ndarray] = []
+    if config.coarse_fitness_candidates > 0 and quick is not None:
+        fit = quick_fitness(hyps, quick[0].points, quick[1], config.hypothesis_distance_factor * config.voxel_size,
+                            config.coarse_fitness_points)
+        pool = chosen + [hyps[i] for i in np.argsort(-fit, kind="stable")]
+        extra = [pool[i] for i in distinct(pool, len(chosen) + config.coarse_fitness_candidates,
+                                           config.distinct_rotation_deg, min_t)[len(chosen):]]
+    out = list(refit_batch(np.array(chosen + extra), src, dst, threshold, config.lgr_refine_iterations))
+    return out[: len(chosen)], out[len(chosen):]
 
 
 def polish_candidates(cands: list[np.ndarray], source: Cloud, target: Cloud,
@@ -203,7 +232,8 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
     (verify.py); returns (hypotheses, scores), best first. With match_sets, each set (one backend's matches) yields
     its own candidates, and the distinct ones of all sets compete; with config.hybrid_pooling "each" every set
     ranks its own, and the result takes each set's best, then each set's second, and so on. free_space adds its
-    term to the score (verify.select_hypothesis)."""
+    term to the score (verify.select_hypothesis). The quick-fitness extras (config.coarse_fitness_candidates) come
+    last, unranked: they never displace a ranked candidate, only the structure pick (structure_ranked) refines one."""
     match_sets = [(s, d) for s, d in match_sets or () if len(s) >= 3] or None  # none with 3 matches: the pool
     if match_sets and config.hybrid_pooling == "each":
         ranked = [multi_coarse(s, d, threshold, config, score_source, score_target, free_space=free_space)
@@ -212,17 +242,22 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
                   for i in range(max(len(r[0]) for r in ranked))]  # rank i of every set, best score first
         merged = [pair for rnd in rounds for pair in rnd]
         return [T for _, T in merged], [sc for sc, _ in merged]
-    cands = [T for s, d in (match_sets or [(src, dst)]) for T in coarse_candidates(s, d, threshold, config)]
+    quick = (scoring_source(score_source, config, "structure"), score_target) if config.coarse_fitness_candidates else None
+    found = [candidates_and_extras(s, d, threshold, config, quick=quick) for s, d in (match_sets or [(src, dst)])]
+    cands, extras = [T for f in found for T in f[0]], [T for f in found for T in f[1]]
     if match_sets:
         cands = [cands[i] for i in distinct(cands, len(cands), config.distinct_rotation_deg,
                                             config.distinct_translation_factor * config.voxel_size)]
     if config.coarse_polish_iterations > 0:
-        cands = polish_candidates(cands, score_source, score_target, config)
-    _, scores = select_hypothesis(score_source, score_target, cands, config.hypothesis_distance_factor * config.voxel_size,
+        cands, extras = (polish_candidates(c, score_source, score_target, config) for c in (cands, extras))
+    _, scores = select_hypothesis(score_source, score_target, cands + extras,
+                                  config.hypothesis_distance_factor * config.voxel_size,
                                   config.hypothesis_normal_angle_deg, free_space)
-    order = np.argsort(-np.asarray(scores), kind="stable")
-    log.debug("coarse multi: %d hypotheses, best scores %s", len(cands), np.round(np.asarray(scores)[order[:5]], 3))
-    return [cands[i] for i in order], [float(scores[i]) for i in order]
+    order = [int(i) for i in np.argsort(-np.asarray(scores[: len(cands)]), kind="stable")] + list(
+        range(len(cands), len(scores)))  # the quick-fitness extras last, in their own order
+    log.debug("coarse multi: %d hypotheses (+%d extra), best scores %s", len(cands), len(extras),
+              np.round(np.asarray(scores)[order[:5]], 3))
+    return [(cands + extras)[i] for i in order], [float(scores[i]) for i in order]
 
 
 def structure_ranked(cands: list[np.ndarray], source: Cloud, target: Cloud, config: "RegistrationConfig",  # noqa: F821

@@ -112,6 +112,11 @@ class RegistrationConfig:
     lgr_refine_iterations: int = 5
     # beyond the paper: several coarse hypotheses, verified (coarse_method "multi"; verify.py)
     coarse_hypotheses: int = 32  # distinct candidates scored: RANSAC's and the best local (lgr) ones
+    # beyond those, this many more local groups chosen by a quick fitness of the source's structure on the target,
+    # ranked after them: only the structure pick (structure_hypotheses) can refine one. 0 = off: with 16 (and 1024
+    # seeds) the simulated pairs went 155 -> 160 of 200 and real KITTI-SL 66 -> 54 of 68 (BENCHMARKS.md)
+    coarse_fitness_candidates: int = 0
+    coarse_fitness_points: int = 300  # the quick fitness's source: this many FF-grid points, evenly thinned
     coarse_ransac_candidate: bool = True  # RANSAC's T_c is one of the candidates
     distinct_rotation_deg: float = 5.0  # candidates closer than this and distinct_translation_factor x voxel merge
     distinct_translation_factor: float = 3.0

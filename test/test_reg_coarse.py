@@ -415,3 +415,28 @@ def test_refined_choice_leaves_out_a_pose_that_lifts_the_ground_off_the_map() ->
     for ratio, expected in ((0.5, 0), (0.0, 1)):
         cfg = RegistrationConfig(voxel_size=0.1, free_space_weight=0.0, hypothesis_min_fitness_ratio=ratio)
         assert _best_outcome(K, scoring_source(K, cfg), L, outcomes, cfg) == expected
+
+
+def test_fitness_candidates_recover_a_right_group_the_loss_ranks_last() -> None:
+    """40 wrong poses with 30 matches each (repeated structure) outrank 20 true matches on loss and take the loss's 32
+    candidates; the quick-fitness extras bring the planted pose back after them, and the structure pick finds it."""
+    rng = np.random.default_rng(7)
+    T = random_rigid(rng, 180.0, 3.0)
+    cloud = rng.uniform(-5, 5, size=(3000, 3))
+    score_src = Cloud(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)))
+    score_tgt = Cloud(transform_points(T, cloud), score_src.normals)
+    sets = [(s := cloud[rng.choice(len(cloud), 20, replace=False)], transform_points(T, s))]
+    for _ in range(40):
+        s = rng.uniform(-5, 5, size=(30, 3))
+        sets.append((s, transform_points(random_rigid(rng, 180.0, 3.0), s)))
+    src, dst = (np.concatenate([m[i] for m in sets]) for i in (0, 1))
+    cfg = RegistrationConfig(coarse_method="multi", voxel_size=0.05, lgr_num_seeds=len(src))
+    right = lambda H: registration_errors(H, T)[0] < 0.5 and registration_errors(H, T)[1] < 0.02  # noqa: E731
+    off = estimate_coarse(src, dst, replace(cfg, coarse_fitness_candidates=0), score_src, score_tgt)
+    assert not any(right(H) for H in off.hypotheses)
+    on = estimate_coarse(src, dst, replace(cfg, coarse_fitness_candidates=16), score_src, score_tgt)
+    assert len(off.hypotheses) == 32 and len(on.hypotheses) > 32
+    assert all(a is b or np.allclose(a, b) for a, b in zip(on.hypotheses[:32], off.hypotheses))  # extras come last
+    picked = structure_ranked(on.hypotheses[3:], score_src, score_tgt, cfg, 1)
+    assert right(picked[0])
+    assert not right(structure_ranked(off.hypotheses[3:], score_src, score_tgt, cfg, 1)[0])

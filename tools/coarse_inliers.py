@@ -1,0 +1,87 @@
+"""How many of each pair's FF matches are true, and whether any consistency group finds the pose (a diagnosis).
+
+For every pair of a bench set (seeds as tools/failure_stages.py: pair i gets seed i), the default FF stage's matches
+are taken from `register` (refine none), and the pair gets: its matches, the true ones (within the coarse inlier
+distance under the ground truth), how many of the 32 distinct coarse candidates are right, how many consistency
+groups (lgr_hypotheses) are right with the default seeds and with every match a seed, the loss rank of the best
+right group then, and whether a Kabsch fit on the true matches alone is right (the oracle). One JSON line per pair.
+
+    python tools/coarse_inliers.py out/bench_pairs --out out/coarse_inliers.jsonl
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from multiprocessing import Pool
+
+import numpy as np
+
+import fflogo_core.pipeline as pipeline
+from fflogo_core import RegistrationConfig, register
+from fflogo_core.bench.data import load_pair
+from fflogo_core.bench.metrics import is_recalled, pair_errors
+from fflogo_core.bench.sets import detect, set_refs
+from fflogo_core.coarse import batched_kabsch, lgr_hypotheses
+
+_seen: dict = {}
+_estimate_coarse = pipeline.estimate_coarse
+
+
+def _keep_matches(src, dst, config, *args, **kwargs):
+    """pipeline.estimate_coarse, keeping the matches and the FF config it was given."""
+    _seen.update(src=src, dst=dst, cfg=config)
+    return _estimate_coarse(src, dst, config, *args, **kwargs)
+
+
+def diagnose(job: tuple) -> dict:
+    """The figures of one pair (see the module docstring)."""
+    ref, thresholds, seed = job
+    pair = load_pair(ref)
+    res = register(pair.source, pair.target, RegistrationConfig(voxel_size=ref.voxel, seed=seed, refine="none"),
+                   source_viewpoint=pair.source_viewpoint)
+    right = lambda T: is_recalled(*pair_errors(T, pair.T_source_to_target), thresholds)  # noqa: E731
+    src, dst, cfg = _seen["src"], _seen["dst"], _seen["cfg"]
+    threshold = cfg.coarse_inlier_factor * cfg.voxel_size
+    T_gt = pair.T_source_to_target
+    true = np.linalg.norm(src @ T_gt[:3, :3].T + T_gt[:3, 3] - dst, axis=1) < threshold
+    seeded = [right(T) for T in lgr_hypotheses(src, dst, threshold, cfg.lgr_num_seeds, cfg.lgr_group_size)[0]]
+    every, loss = lgr_hypotheses(src, dst, threshold, len(src), cfg.lgr_group_size)
+    every_right = np.array([right(T) for T in every])
+    rank = np.argsort(np.argsort(loss, kind="stable"), kind="stable")
+    oracle = bool(true.sum() >= 3 and right(batched_kabsch(src[true][None], dst[true][None])[0]))
+    return {"pair": ref.name, "matches": len(src), "true": int(true.sum()),
+            "right_candidates": sum(right(T) for T in res.coarse_hypotheses), "right_groups": int(sum(seeded)),
+            "right_groups_every_seed": int(every_right.sum()),
+            "best_right_loss_rank": int(rank[every_right].min()) if every_right.any() else -1, "oracle": oracle}
+
+
+def main() -> None:
+    """Diagnose every pair of the sets (2 processes), write JSON lines, print a summary of the pairs with no right
+    candidate."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("dataset", nargs="+")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", default="out/coarse_inliers.jsonl")
+    args = ap.parse_args()
+    jobs = []
+    for root in args.dataset:
+        bench_set = detect(root)
+        jobs += [(r, bench_set.thresholds[0], len(jobs) + i) for i, r in enumerate(set_refs(bench_set))]
+    pipeline.estimate_coarse = _keep_matches
+    rows = []
+    with Pool(args.workers) as pool, open(args.out, "w") as fh:
+        for row in pool.imap(diagnose, jobs):
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            rows.append(row)
+    miss = [r for r in rows if not r["right_candidates"]]
+    print(f"{len(miss)} of {len(rows)} pairs without a right coarse candidate; of those:")
+    for label, keep in (("< 4 true matches", lambda r: r["true"] < 4), (">= 4 true matches", lambda r: r["true"] >= 4),
+                        ("a right group (default seeds)", lambda r: r["right_groups"] > 0),
+                        ("a right group (every match a seed)", lambda r: r["right_groups_every_seed"] > 0),
+                        ("the true matches alone give the pose", lambda r: r["oracle"])):
+        print(f"  {label}: {sum(1 for r in miss if keep(r))}")
+
+
+if __name__ == "__main__":
+    main()
