@@ -6,7 +6,7 @@ distance under the ground truth), how many of the 32 distinct coarse candidates 
 groups (lgr_hypotheses) are right with the default seeds and with every match a seed, the loss rank of the best
 right group then, and whether a Kabsch fit on the true matches alone is right (the oracle). One JSON line per pair.
 
-    python tools/coarse_inliers.py out/bench_pairs --out out/coarse_inliers.jsonl
+    python tools/coarse_inliers.py out/bench_pairs [--set features=fpfh] --out out/coarse_inliers.jsonl
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ import numpy as np
 import fflogo_core.pipeline as pipeline
 from fflogo_core import RegistrationConfig, register
 from fflogo_core.bench.data import load_pair
+from fflogo_core.bench.methods import _value
 from fflogo_core.bench.metrics import is_recalled, pair_errors
 from fflogo_core.bench.sets import detect, set_refs
 from fflogo_core.coarse import batched_kabsch, lgr_hypotheses
@@ -35,10 +36,10 @@ def _keep_matches(src, dst, config, *args, **kwargs):
 
 def diagnose(job: tuple) -> dict:
     """The figures of one pair (see the module docstring)."""
-    ref, thresholds, seed = job
+    ref, thresholds, seed, overrides = job
     pair = load_pair(ref)
-    res = register(pair.source, pair.target, RegistrationConfig(voxel_size=ref.voxel, seed=seed, refine="none"),
-                   source_viewpoint=pair.source_viewpoint)
+    config = RegistrationConfig(voxel_size=ref.voxel, seed=seed, **{"refine": "none", **overrides})
+    res = register(pair.source, pair.target, config, source_viewpoint=pair.source_viewpoint)
     right = lambda T: is_recalled(*pair_errors(T, pair.T_source_to_target), thresholds)  # noqa: E731
     src, dst, cfg = _seen["src"], _seen["dst"], _seen["cfg"]
     threshold = cfg.coarse_inlier_factor * cfg.voxel_size
@@ -60,13 +61,15 @@ def main() -> None:
     candidate."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dataset", nargs="+")
+    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="RegistrationConfig overrides")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="out/coarse_inliers.jsonl")
     args = ap.parse_args()
+    overrides = {k: _value(v) for k, v in (item.split("=", 1) for item in args.set)}
     jobs = []
     for root in args.dataset:
         bench_set = detect(root)
-        jobs += [(r, bench_set.thresholds[0], len(jobs) + i) for i, r in enumerate(set_refs(bench_set))]
+        jobs += [(r, bench_set.thresholds[0], len(jobs) + i, overrides) for i, r in enumerate(set_refs(bench_set))]
     pipeline.estimate_coarse = _keep_matches
     rows = []
     with Pool(args.workers) as pool, open(args.out, "w") as fh:
