@@ -107,7 +107,7 @@ class RegistrationConfig:
     ransac_max_iterations: int = 100_000
     ransac_confidence: float = 0.999
     ransac_edge_ratio: float = 0.9
-    lgr_num_seeds: int = 256  # local-to-global: hypotheses seeded by the best-scored correspondences
+    lgr_num_seeds: int = 256  # local-to-global: groups seeded by the matches of highest compatibility degree
     lgr_group_size: int = 16  # correspondences per local hypothesis
     lgr_refine_iterations: int = 5
     # beyond the paper: several coarse hypotheses, verified (coarse_method "multi"; verify.py)

@@ -22,9 +22,9 @@ from multiprocessing import Pool
 
 from fflogo_core import RegistrationConfig, register
 from fflogo_core.bench.data import load_pair
-from fflogo_core.bench.methods import _value
 from fflogo_core.bench.metrics import is_recalled, pair_errors
-from fflogo_core.bench.sets import detect, set_refs
+
+from bench_jobs import add_arguments, pair_jobs
 
 CLASSES = ("ok", "final", "choice", "refine", "rank", "coarse")
 
@@ -60,23 +60,12 @@ def stage(job: tuple) -> dict:
 def main() -> None:
     """Classify every pair of the sets (2 processes), write JSON lines, print the class counts per set."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("dataset", nargs="+")
+    add_arguments(ap, "out/failure_stages.jsonl")
     ap.add_argument("--limit", type=int, default=None, help="N pairs per set, evenly spaced")
-    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="RegistrationConfig overrides")
     ap.add_argument("--thresholds", type=int, default=0, help="which of the set's thresholds (0 = primary; KITTI 1 = paper's)")
     ap.add_argument("--seed", type=int, default=0, help="base seed: pair i of the run gets seed + i, as in fflogo bench")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", default="out/failure_stages.jsonl")
     args = ap.parse_args()
-    overrides = {k: _value(v) for k, v in (item.split("=", 1) for item in args.set)}
-    jobs = []
-    for root in args.dataset:
-        bench_set = detect(root)
-        refs = set_refs(bench_set)
-        if args.limit:
-            refs = [refs[int(i * len(refs) / args.limit)] for i in range(min(args.limit, len(refs)))]
-        thresholds = bench_set.thresholds[min(args.thresholds, len(bench_set.thresholds) - 1)]
-        jobs += [(r, thresholds, args.seed + len(jobs) + i, overrides) for i, r in enumerate(refs)]
+    jobs = pair_jobs(args.dataset, args.set, args.seed, args.limit, args.thresholds)
     counts: dict[str, Counter] = {}
     with Pool(args.workers) as pool, open(args.out, "w") as fh:
         for row in pool.imap(stage, jobs):
