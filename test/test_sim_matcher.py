@@ -43,6 +43,22 @@ def test_matcher_gives_depth_of_a_textured_plane_within_its_quantisation():
         assert not f.valid[:, : SMALL.disparities - 1].any()  # nothing where the matcher cannot look
 
 
+def test_disparity_offset_reads_depth_as_a_miscalibrated_rig_would():
+    """A rig's disparity offset moves each depth to f b / (f b / z + offset), in both models: a negative offset reads
+    the wall farther, and by more the farther it is."""
+    for cfg in (SMALL, replace(SMALL, model="analytic", sigma_disparity=0.0, disparity_step=0.0, native_width=None,
+                               flying_pixel_prob=0.0, blob_rate=0.0)):
+        fb = cfg.focal * cfg.baseline
+        for z in (2.0, 3.5):
+            plain = capture(_wall(z), np.eye(4), cfg, np.random.default_rng(5))
+            off = capture(_wall(z), np.eye(4), replace(cfg, disparity_offset=-0.5), np.random.default_rng(5))
+            both = plain.valid & off.valid
+            assert both.mean() > 0.5
+            zp, zo = plain.points[..., 2][both], off.points[..., 2][both]
+            np.testing.assert_allclose(zo, fb / (fb / zp - 0.5), rtol=1e-5)
+            assert np.median(zo / zp) > 1.0 + 0.4 * z / fb
+
+
 def test_matcher_finds_nothing_on_a_textureless_wall():
     rng = np.random.default_rng(1)
     f = capture(_wall(3.0, textureless=True), np.eye(4), SMALL, rng)
@@ -95,6 +111,9 @@ def test_view_statistics_see_holes_error_and_density():
     assert half[0, 0] < 0.05 and half[0, 1] > 0.9
     assert abs(half[1, 0] - 0.05) < 0.02
     assert np.isnan(half[1, 1]) and half[2, 1] == 0.0
+    np.testing.assert_allclose(full[3], 0.0, atol=1e-9)  # the same points: no depth bias
+    far = view_statistics(View(lidar * 1.02, lidar, "2 % too far"), K, (100, 100), cfg)
+    np.testing.assert_allclose(far[3], 2.0, atol=1e-6)  # same pixels, 2 % deeper
 
 
 def test_disparity_range_follows_the_minimum_range():

@@ -18,7 +18,7 @@ from .stereo import StereoConfig, capture, stereo_preset
 
 log = logging.getLogger(__name__)
 
-STATISTICS = ("holes", "error", "density")
+STATISTICS = ("holes", "error", "density", "bias")
 HDL64 = LidarConfig(beams=64, vfov_deg=(-24.9, 2.0), azimuth_step_deg=0.17,  # ~2,100 returns per laser at 10 Hz
                     min_range=2.0, max_range=80.0,
                     range_noise=0.02, dropout=0.05)
@@ -33,6 +33,7 @@ class CalibrationConfig:
     bins: tuple[float, ...] = (3.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0)
     voxel: float = 0.1  # both stereo clouds at kitti_sl_dev's voxel
     hole_radius: tuple[float, float] = (0.2, 0.02)  # a LiDAR point is covered by a stereo point within a + b z
+    bias_pixels: float = 2.0  # depth bias: a LiDAR point against the stereo point nearest it in the image, this close
     frames: int = 17
     seed: int = CALIBRATION_SEEDS.start
 
@@ -47,17 +48,24 @@ class View:
 
 
 def view_statistics(view: View, K: np.ndarray, size: tuple[int, int], cfg: CalibrationConfig) -> np.ndarray:
-    """(statistics, bins) array of one view: hole share, median stereo-to-LiDAR error (m), stereo per LiDAR point."""
+    """(statistics, bins) array of one view: hole share, median stereo-to-LiDAR error (m), stereo per LiDAR point,
+    median depth bias (%: z_stereo / z_LiDAR - 1 at the same pixel)."""
     W, H = size
     st = np.asarray(to_o3d(view.stereo).voxel_down_sample(cfg.voxel).points) if len(view.stereo) else np.zeros((0, 3))
+    st = st[st[:, 2] > 0.5]
     li = view.lidar[view.lidar[:, 2] > 0.5]
-    uv = li[:, :2] / li[:, 2:3] * K[[0, 1], [0, 1]] + K[:2, 2]
-    li = li[(uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)]
+    uv = _pixels(li, K)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    li, uv = li[inside], uv[inside]
     out = np.full((len(STATISTICS), len(cfg.bins) - 1), np.nan)
     if len(st) == 0 or len(li) == 0:
         return out
     d_li, _ = cKDTree(st).query(li, k=1)
     d_st, _ = cKDTree(li).query(st, k=1)
+    d_px, i_px = cKDTree(_pixels(st, K)).query(uv, k=1, distance_upper_bound=cfg.bias_pixels)
+    seen = np.isfinite(d_px)
+    ratio = np.full(len(li), np.nan)
+    ratio[seen] = st[i_px[seen], 2] / li[seen, 2] - 1.0
     li_bin = np.digitize(li[:, 2], cfg.bins) - 1
     st_bin = np.digitize(st[:, 2], cfg.bins) - 1
     for b in range(len(cfg.bins) - 1):
@@ -68,7 +76,14 @@ def view_statistics(view: View, K: np.ndarray, size: tuple[int, int], cfg: Calib
         out[0, b] = float(np.mean(d_li[in_li] > r))
         out[1, b] = float(np.median(d_st[in_st])) if in_st.sum() >= 20 else np.nan
         out[2, b] = float(in_st.sum() / in_li.sum())
+        paired = in_li & seen
+        out[3, b] = float(np.median(ratio[paired]) * 100.0) if paired.sum() >= 20 else np.nan
     return out
+
+
+def _pixels(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N,2) image coordinates of camera-frame points (z > 0)."""
+    return points[:, :2] / points[:, 2:3] * K[[0, 1], [0, 1]] + K[:2, 2]
 
 
 def real_views(root: str | Path) -> list[View]:
@@ -123,7 +138,8 @@ def summarise(views: list[View], stereo: StereoConfig, cfg: CalibrationConfig) -
 
 
 def table(results: dict[str, np.ndarray], cfg: CalibrationConfig, tolerance: float = 0.25) -> str:
-    """Markdown table: each statistic per range bin for each model, and each simulated model's relative gap to real."""
+    """Markdown table: each statistic per range bin for each model, and each simulated model's relative gap to real
+    (the depth bias: its difference in percentage points)."""
     names = list(results)
     sims = [n for n in names if n != "real"]
     head = "| statistic | range (m) | " + " | ".join(names) + " | " + " | ".join(f"{n} vs real" for n in sims) + " |"
@@ -134,6 +150,9 @@ def table(results: dict[str, np.ndarray], cfg: CalibrationConfig, tolerance: flo
             vals = " | ".join(f"{results[n][s, b]:.3f}" for n in names)
             gaps = []
             for n in sims:
+                if stat == "bias":  # a share near zero: its gap in percentage points, not relative
+                    gaps.append(f"{results[n][s, b] - real:+.2f} pp")
+                    continue
                 gap = (results[n][s, b] - real) / real if real else np.nan
                 ok = "" if not np.isfinite(gap) else (" ok" if abs(gap) <= tolerance else " **out**")
                 gaps.append(f"{gap:+.0%}{ok}" if np.isfinite(gap) else "n/a")
@@ -149,9 +168,10 @@ def figure(results: dict[str, np.ndarray], examples: dict[str, View], cfg: Calib
     import matplotlib.pyplot as plt
 
     centres = (np.array(cfg.bins[:-1]) + np.array(cfg.bins[1:])) / 2
-    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5))
+    fig, axes = plt.subplots(2, len(STATISTICS), figsize=(5 * len(STATISTICS), 8.5))
     labels = {"holes": "LiDAR points with no stereo point near (share)", "error": "median stereo-to-LiDAR distance (m)",
-              "density": "stereo points per LiDAR point in view"}
+              "density": "stereo points per LiDAR point in view",
+              "bias": "median depth bias, z_stereo / z_LiDAR - 1 (%)"}
     for s, stat in enumerate(STATISTICS):
         ax = axes[0, s]
         for name, res in results.items():

@@ -65,6 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--frames", type=int, default=17, help="simulated street frames per model")
     c.add_argument("--png", type=Path, default=Path("docs/img/stereo_calibration.png"))
     c.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    c.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="override fields of the matcher model's kitti preset (e.g. disparity_offset=-0.3)")
 
     tm = sub.add_parser("timing", help="wall time of one stereo frame per camera model and resolution")
     tm.add_argument("--frames", type=int, default=5)
@@ -136,13 +138,17 @@ def _run_bag(args: argparse.Namespace) -> int:
 
 def _run_calibrate(args: argparse.Namespace) -> int:
     from .calibrate import CalibrationConfig, analytic_kitti, figure, real_views, sim_views, summarise, table
-    from .stereo import stereo_preset
+    from ..bench.methods import _value
+    from ..config import reject_unknown_keys
+    from .stereo import StereoConfig, stereo_preset
 
     cfg = CalibrationConfig(frames=args.frames)
     if not args.real.is_dir():
         raise FileNotFoundError(f"no KITTI-SL folder at {args.real} (pass --real)")
     real = real_views(args.real)
-    models = {"matcher": stereo_preset("kitti"), "analytic": analytic_kitti()}
+    overrides = {k: _value(v) for k, v in (item.split("=", 1) for item in args.set)}
+    reject_unknown_keys(StereoConfig, overrides)
+    models = {"matcher": stereo_preset("kitti", **overrides), "analytic": analytic_kitti()}
     results = {"real": summarise(real, models["matcher"], cfg)}  # the KITTI rig's image for the real views too
     examples = {"real": real[0]}
     for name, stereo in models.items():

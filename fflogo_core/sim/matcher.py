@@ -148,7 +148,7 @@ def capture_matcher(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, r
     if timings is not None:  # seconds per stage, for `fflogo simulate timing`
         timings.update(render_left=t1 - t0, render_right=t2 - t1, match=time.perf_counter() - t2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = cfg.focal * cfg.baseline / disp
+        z = cfg.focal * cfg.baseline / (disp + cfg.disparity_offset)
     valid = np.isfinite(z) & (z >= cfg.min_range) & (z <= cfg.max_range)
     pts = np.where(valid[..., None], pixel_rays(cfg) * np.where(valid, z, 0.0)[..., None], np.nan).astype(np.float32)
     log.debug("matcher stereo frame: %d of %d pixels valid", int(valid.sum()), valid.size)

@@ -569,7 +569,7 @@ def _facade(b: _Builder, x0: float, x1: float, y: float, side: int, depth: float
         if rng.random() < 0.15:  # an alley or a yard
             x += rng.uniform(3.0, 8.0)
             continue
-        h, setback = rng.uniform(5.0, 18.0), rng.uniform(0.0, 1.5) if rng.random() < 0.5 else rng.uniform(3.0, 8.0)
+        h, setback = rng.uniform(5.0, 18.0), rng.uniform(0.0, 1.5) if rng.random() < 0.1 else rng.uniform(6.0, 16.0)
         front = y + side * setback  # side: the direction away from the road
         if setback > 2.0:  # a front yard: hedge, bushes
             if rng.random() < 0.6:

@@ -48,6 +48,9 @@ class StereoConfig:
     native_width: int | None = 1280  # None: match at the output resolution
     sigma_disparity: float = 0.1  # native pixels, 1-sigma
     disparity_step: float = 0.125  # native sub-pixel quantisation (0 disables)
+    # the rig's calibration error: matched disparity = true + this, in the pixels it is
+    # matched in (native for analytic, width for matcher); < 0 reads far surfaces too far (real KITTI: BENCHMARKS.md)
+    disparity_offset: float = 0.0
     min_range: float = 0.3
     max_range: float = 10.0
     flying_pixel_prob: float = 0.5  # chance that a depth-edge pixel is mixed between fore- and background
@@ -197,7 +200,7 @@ def capture_analytic(scene: Scene, T_map_camera: np.ndarray, cfg: StereoConfig, 
     z = _flying_pixels(z_true.reshape(H, W), cfg, rng).reshape(-1)
     fb = cfg.focal_native * cfg.baseline
     disp = fb / np.where(np.isfinite(z), z, np.inf)
-    disp = disp + rng.normal(0.0, cfg.sigma_disparity, disp.shape)
+    disp = disp + rng.normal(0.0, cfg.sigma_disparity, disp.shape) + cfg.disparity_offset
     if cfg.disparity_step > 0:
         disp = np.round(disp / cfg.disparity_step) * cfg.disparity_step
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -217,10 +220,11 @@ STEREO_PRESETS: dict[str, StereoConfig] = {
                             max_range=15.0),
     "zed-hd720": StereoConfig(model="matcher", width=1280, height=720, hfov_deg=90.0, baseline=0.12, min_range=0.5,
                               max_range=20.0),
-    # the KITTI rig (f = 721.5 px at 1242 columns, 0.54 m), with the SGBM settings of kitti_sl_dev; lens blur and
-    # texture filter chosen by `fflogo simulate calibrate` against kitti_sl_dev (BENCHMARKS.md, stereo realism)
+    # the KITTI rig (f = 721.5 px at 1242 columns, 0.54 m), with the SGBM settings of kitti_sl_dev; lens blur,
+    # texture filter and disparity offset chosen by `fflogo simulate calibrate` against kitti_sl_dev (BENCHMARKS.md,
+    # stereo realism)
     "kitti": StereoConfig(model="matcher", width=1242, height=375, hfov_deg=81.4, baseline=0.54, min_range=1.0,
-                          max_range=40.0, matcher=MatcherConfig(num_disparities=128, block_size=5, texture_threshold=1.0,
+                          max_range=40.0, disparity_offset=-0.3, matcher=MatcherConfig(num_disparities=128, block_size=5, texture_threshold=1.0,
                                                                 texture=TextureConfig(blur=0.8))),
 }
 
