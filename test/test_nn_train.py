@@ -1,8 +1,11 @@
 """A few training iterations on a tiny generated set lower the loss; checkpoints, CSV and curves are written."""
 from __future__ import annotations
 
+import argparse
 import csv
 
+import numpy as np
+import pytest
 import torch
 
 from fflogo_core.nn.config import LossConfig, ModelConfig, PrepareConfig
@@ -85,3 +88,25 @@ def test_cached_single_radius_fpfh_is_upgraded_to_the_multiscale_input(tmp_path)
         assert new.fpfh.shape[1] == 99
         np.testing.assert_array_equal(new.fpfh[:, :33], old.fpfh)
         np.testing.assert_allclose(new.fpfh[:, 33:], point_fpfh(old.points, old.normals, multi, (3.0, 8.0)), atol=1e-12)
+
+
+def test_street_pairs_are_the_kitti_rig_at_the_networks_scale():
+    """A street training pair: KITTI-rig stereo against the LiDAR scan of the same instant (T = I), scaled by the
+    network's grid over the outdoor FF grid (0.1 / 0.6), the stereo's 40 m depth limit with it; the stereo lies on
+    the LiDAR's surfaces. `--data` takes several sources."""
+    from scipy.spatial import cKDTree
+
+    from fflogo_core.nn import cli
+    from fflogo_core.nn.data import FACTORIES, street_pair
+
+    p = street_pair(5)
+    assert FACTORIES["street"] is street_pair and p.family == "street"
+    np.testing.assert_array_equal(p.T_source_to_target, np.eye(4))
+    assert 5.0 < p.source[:, 2].max() <= 40.0 / 6.0 + 1e-6
+    near = p.source[p.source[:, 2] < 15.0 / 6.0]
+    assert np.median(cKDTree(p.target).query(near[::20])[0]) < 0.05  # 0.3 m at street scale
+    with pytest.raises(ValueError, match="seed"):
+        street_pair(4_000_000)  # a calibration seed, not a training one
+    ap = argparse.ArgumentParser()
+    cli.add_arguments(ap)
+    assert ap.parse_args(["--data", "sim", "street"]).data == ["sim", "street"]

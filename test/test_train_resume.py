@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import random
 import shutil
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -195,3 +196,27 @@ def test_global_rng_states_round_trip_through_a_checkpoint(tmp_path):
     with preserved_rng():
         draws()
     assert draws() == first
+
+
+def test_a_run_started_from_weights_begins_there_and_can_keep_its_skip_scale(runs, tmp_path, pairs):
+    """--init: step 0 of a new run is the given weights (not a fresh seeded network); --fixed-skip-scale keeps s while
+    the rest trains; weights of another architecture are refused."""
+    start = str(runs["once"] / "best.pt")
+    given = load_model(start).state_dict()
+    s0 = given["skip_log_scale"]
+    cfg = TrainConfig(out_dir=str(tmp_path / "zero"), threads=1, model=MODEL, prepare=PREP, loss=LOSS)
+    fresh = train_mod.open_session(cfg, pairs, pairs[:1], None, "never").net.state_dict()
+    began = train_mod.open_session(replace(cfg, init_weights=start), pairs, pairs[:1], None, "never").net.state_dict()
+    assert_equal(began, given)
+    assert any(not torch.equal(fresh[n], given[n]) for n in given)
+    run(pairs, tmp_path / "fixed", 2, init_weights=start, fixed_skip_scale=True)
+    fixed = load_model(tmp_path / "fixed" / "last.pt").state_dict()
+    moved = [n for n in given if not torch.equal(fixed[n], given[n])]
+    assert moved and "skip_log_scale" not in moved
+    run(pairs, tmp_path / "free", 2, init_weights=start)
+    assert not torch.equal(load_model(tmp_path / "free" / "last.pt").state_dict()["skip_log_scale"], s0)
+    other = ModelConfig(local_dim=8, hidden=16, out_dim=16, embed_dim=8, heads=2, blocks=1)
+    cfg = TrainConfig(out_dir=str(tmp_path / "other"), max_steps=1, threads=1, val_ransac=False, model=other,
+                      prepare=PREP, loss=LOSS, init_weights=start)
+    with pytest.raises(ValueError, match="differs"):
+        train(cfg, pairs, pairs[:1], progress=False)

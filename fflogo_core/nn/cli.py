@@ -19,7 +19,9 @@ VAL_SEED_BASE = 90_000  # validation pairs: training-range seeds disjoint from t
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `fflogo train`."""
-    p.add_argument("--data", choices=["sim", "synthetic", "3dmatch"], default="sim", help="pair source")
+    p.add_argument("--data", nargs="+", choices=["sim", "street", "synthetic", "3dmatch"], default=["sim"],
+                   help="pair sources, each with its own cache and the same seeds (sim: indoor families, matcher "
+                        "stereo; street: the KITTI rig on street scenes, at the outdoor preset's scale)")
     p.add_argument("--threedmatch-root", help="3DMatch root (fragments + gt.log) for --data 3dmatch")
     p.add_argument("--num-train", type=int, default=400, help="training pairs (seeds 0..N-1)")
     p.add_argument("--num-val", type=int, default=24, help="validation pairs (seeds 90000..)")
@@ -45,17 +47,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "whenever last.pt exists)")
     g.add_argument("--no-resume", action="store_true", help="start over even if last.pt exists")
     p.add_argument("--cache-only", action="store_true", help="build the cache and stop")
+    p.add_argument("--init", help="start a new run from these weights (e.g. fflogo_core/weights/ff_geotr.pt)")
+    p.add_argument("--fixed-skip-scale", action="store_true", help="keep the skip scale s of the start weights")
     p.add_argument("--export", help="after training copy best.pt's weights to this path (e.g. fflogo_core/weights/ff_geotr.pt)")
     p.add_argument("--no-progress", action="store_true")
 
 
-def _factory(args: argparse.Namespace) -> PairFactory:
-    """Pair factory of --data."""
-    if args.data == "3dmatch":
+def _factory(name: str, args: argparse.Namespace) -> PairFactory:
+    """Pair factory of one --data source."""
+    if name == "3dmatch":
         if not args.threedmatch_root:
             raise ValueError("--data 3dmatch needs --threedmatch-root")
         return threedmatch_factory(args.threedmatch_root)
-    return FACTORIES[args.data]
+    return FACTORIES[name]
 
 
 def resume_mode(args: argparse.Namespace) -> ResumeMode:
@@ -69,19 +73,23 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("training and validation seeds must stay inside the training range 0..99_999")
     will_resume(Path(args.out) / "last.pt", resume_mode(args))  # a missing last.pt fails before the cache is built
     prep, loss = PrepareConfig(), LossConfig()
-    factory = _factory(args)
-    source = "sim-matcher" if args.data == "sim" else args.data  # simulated pairs: the matcher stereo model
-    cache = Path(args.cache) / (f"{source}_v{prep.voxel_size:g}" + ("_fe" if prep.frontend else ""))
     progress = not args.no_progress
-    train_paths = build_cache(cache, list(range(args.num_train)), factory, prep, loss, progress)
-    val_paths = build_cache(cache, list(range(VAL_SEED_BASE, VAL_SEED_BASE + args.num_val)), factory, prep, loss, progress)
+    train_paths, val_paths, caches = [], [], []
+    for name in dict.fromkeys(args.data):
+        factory = _factory(name, args)
+        source = "sim-matcher" if name == "sim" else name  # simulated pairs: the matcher stereo model
+        cache = Path(args.cache) / (f"{source}_v{prep.voxel_size:g}" + ("_fe" if prep.frontend else ""))
+        train_paths += build_cache(cache, list(range(args.num_train)), factory, prep, loss, progress)
+        val_paths += build_cache(cache, list(range(VAL_SEED_BASE, VAL_SEED_BASE + args.num_val)), factory, prep, loss,
+                                 progress)
+        caches.append(str(cache))
     heldout = args.holdout_family or None
     if heldout:
         fams = {p: load_example(p).family for p in train_paths}
         dropped = [p for p in train_paths if fams[p] == heldout]
         train_paths = [p for p in train_paths if fams[p] != heldout]
         log.info("held out family %r: %d training pairs dropped", heldout, len(dropped))
-    print(json.dumps({"train_pairs": len(train_paths), "val_pairs": len(val_paths), "cache": str(cache)}))
+    print(json.dumps({"train_pairs": len(train_paths), "val_pairs": len(val_paths), "caches": caches}))
     if args.cache_only:
         return 0
     if not train_paths:
@@ -89,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = TrainConfig(out_dir=args.out, epochs=args.epochs, lr=args.lr, lr_gamma=args.lr_gamma, seed=args.seed,
                       device=args.device, threads=args.threads, hours=args.hours, max_steps=args.max_steps,
                       checkpoint_every=args.checkpoint_every, max_iters_per_epoch=args.max_iters_per_epoch,
-                      model=ModelConfig(), prepare=prep, loss=loss)
+                      model=ModelConfig(), prepare=prep, loss=loss, init_weights=args.init,
+                      fixed_skip_scale=args.fixed_skip_scale)
     stats = train(cfg, train_paths, val_paths, heldout, resume_mode(args), progress=progress)
     print(json.dumps({k: float(v) for k, v in stats.items()}))
     if args.export:

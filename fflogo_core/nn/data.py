@@ -59,6 +59,21 @@ def sim_pair(seed: int) -> RawPair:
     return RawPair(src, tgt, T, str(meta["family"]), seed)
 
 
+def street_pair(seed: int) -> RawPair:
+    """Street scene `seed` seen by the KITTI rig (matcher stereo, `kitti` preset, against the HDL-64E scan of the same
+    instant, both in the camera frame: T = I), scaled from the outdoor preset's FF grid to the network's training grid
+    as LearnedBackend scales outdoor clouds at inference (training seeds only)."""
+    check_seed(seed, TRAINING_SEEDS)
+    from ..config import PRESETS
+    from ..sim.calibrate import street_view
+    from ..sim.stereo import stereo_preset
+
+    view = street_view(seed, stereo_preset("kitti"))
+    outdoor_grid = RegistrationConfig(voxel_size=PRESETS["outdoor"]).feature_voxel_m
+    scale = PrepareConfig().voxel_size / outdoor_grid
+    return RawPair(view.stereo * scale, view.lidar * scale, np.eye(4), "street", seed)
+
+
 def limit_points(cloud: Cloud, max_points: int, centre: np.ndarray) -> Cloud:
     """The max_points points of a cloud nearest to centre (all of them when it is small enough)."""
     if len(cloud.points) <= max_points:
@@ -83,7 +98,7 @@ def threedmatch_factory(root: str | Path) -> PairFactory:
     return make
 
 
-FACTORIES: dict[str, PairFactory] = {"sim": sim_pair, "synthetic": synthetic_pair}
+FACTORIES: dict[str, PairFactory] = {"sim": sim_pair, "street": street_pair, "synthetic": synthetic_pair}
 
 
 def frontend_clouds(raw: RawPair, prep: PrepareConfig) -> list[Cloud]:

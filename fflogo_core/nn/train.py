@@ -18,7 +18,7 @@ from .loss import pair_loss
 from .model import FFNet
 from .resume import (CSV_FIELDS, LoopState, ResumeMode, preserved_rng, read_log, resume_or_start, save_last,
                      start_log, write_row)
-from .weights import save_weights
+from .weights import load_model, save_weights
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +43,8 @@ class TrainConfig:
     checkpoint_every: int = 50  # also write last.pt every N global steps (0: only at epoch ends and stops)
     max_iters_per_epoch: int | None = None
     val_ransac: bool = True
+    init_weights: str | None = None  # a new run starts from these weights (the model and prepare configs must match)
+    fixed_skip_scale: bool = False  # keep the skip scale s as initialised (not trained)
     model: ModelConfig = field(default_factory=ModelConfig)
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     loss: LossConfig = field(default_factory=LossConfig)
@@ -231,7 +233,14 @@ def open_session(cfg: TrainConfig, train_paths: list[Path], val_paths: list[Path
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     net = FFNet(cfg.model, cfg.prepare).to(cfg.device)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.init_weights:  # a resumed run overwrites them with last.pt's below
+        start = load_model(cfg.init_weights, cfg.device)
+        if asdict(start.cfg) != asdict(cfg.model) or asdict(start.prep) != asdict(cfg.prepare):
+            raise ValueError(f"{cfg.init_weights}: its model or prepare config differs from this run's")
+        net.load_state_dict(start.state_dict())
+    if cfg.fixed_skip_scale and net.skip_log_scale is not None:
+        net.skip_log_scale.requires_grad_(False)
+    opt = torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_gamma)
     restored = resume_or_start(out / "last.pt", resume, net, opt, sched, [p.name for p in train_paths])
     state, stats = restored or (LoopState(generator=torch.Generator().manual_seed(cfg.seed)), {})

@@ -100,23 +100,28 @@ def kitti_rig() -> tuple[np.ndarray, np.ndarray]:
     return T_cam, T_lidar
 
 
-def sim_views(stereo: StereoConfig, cfg: CalibrationConfig, progress: Callable[[], None] | None = None) -> list[View]:
-    """Street scenes seen by the KITTI rig: one frame per scene, driving along the road."""
+def street_view(seed: int, stereo: StereoConfig) -> View:
+    """One frame of street scene `seed` seen by the KITTI rig driving along the road: stereo and LiDAR scan of the
+    same instant, both in the camera optical frame."""
     T_cam, T_lidar = kitti_rig()
+    scene = generate_scene(seed, "street", SceneConfig(max_size=50.0))
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 17]))
+    W, D = scene.bounds[1, :2] - 0.2
+    heading = 0.0 if rng.random() < 0.5 else np.pi
+    x = rng.uniform(0.1, 0.3) * W if heading == 0.0 else rng.uniform(0.7, 0.9) * W
+    y = D / 2 + rng.uniform(-1.5, 1.5)
+    R = Rotation.from_euler("ZYX", [heading + rng.normal(0, 0.05), *rng.normal(0, 0.01, 2)]).as_matrix()
+    T_map_base = make_transform(R, (x, y, 0.0))
+    frame = capture(scene, T_map_base @ T_cam, stereo, rng)
+    lidar = transform_points(np.linalg.inv(T_cam) @ T_lidar, scan(scene, T_map_base @ T_lidar, HDL64, rng))
+    return View(frame.cloud(), lidar, f"street {seed}")
+
+
+def sim_views(stereo: StereoConfig, cfg: CalibrationConfig, progress: Callable[[], None] | None = None) -> list[View]:
+    """Street scenes of the calibration seeds seen by the KITTI rig: one frame per scene."""
     views = []
     for k in range(cfg.frames):
-        seed = check_seed(cfg.seed + k, CALIBRATION_SEEDS)
-        scene = generate_scene(seed, "street", SceneConfig(max_size=50.0))
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 17]))
-        W, D = scene.bounds[1, :2] - 0.2
-        heading = 0.0 if rng.random() < 0.5 else np.pi
-        x = rng.uniform(0.1, 0.3) * W if heading == 0.0 else rng.uniform(0.7, 0.9) * W
-        y = D / 2 + rng.uniform(-1.5, 1.5)
-        R = Rotation.from_euler("ZYX", [heading + rng.normal(0, 0.05), *rng.normal(0, 0.01, 2)]).as_matrix()
-        T_map_base = make_transform(R, (x, y, 0.0))
-        frame = capture(scene, T_map_base @ T_cam, stereo, rng)
-        lidar = transform_points(np.linalg.inv(T_cam) @ T_lidar, scan(scene, T_map_base @ T_lidar, HDL64, rng))
-        views.append(View(frame.cloud(), lidar, f"street {seed}"))
+        views.append(street_view(check_seed(cfg.seed + k, CALIBRATION_SEEDS), stereo))
         if progress:
             progress()
     return views
