@@ -129,6 +129,8 @@ def test_variants_become_ours_rows_with_their_overrides() -> None:
                                                                 "hypothesis_score": "fitness"}
     (p,) = variant_methods(("p:logo_polish=False,logo_select=true",))  # Python's and JSON's booleans
     assert dict(p.run.overrides) == {"logo_polish": False, "logo_select": True}
+    (t,) = variant_methods(("ms:fpfh_extra_radius_factors=[3.0,8.0],refine=none",))  # a list keeps its commas
+    assert t.run.refine == "none" and dict(t.run.overrides) == {"fpfh_extra_radius_factors": [3.0, 8.0]}
     assert [x.name for x in resolve(["icp"], None, ("a:refine=go",))] == ["icp", "v-a"]
     with pytest.raises(ValueError, match="num_corespondences"):
         variant_methods(("typo:num_corespondences=5",))

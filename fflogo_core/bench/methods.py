@@ -4,6 +4,7 @@ from __future__ import annotations
 import importlib
 import json
 import logging
+import re
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -247,8 +248,9 @@ def variant_methods(specs: tuple[str, ...], weights_path: str | None = None) -> 
     out = []
     for spec in specs:
         name, _, body = spec.partition(":")
-        fields = dict(item.split("=", 1) for item in body.split(",") if "=" in item)
-        if not name or any("=" not in item for item in body.split(",") if item):
+        items = re.split(r",(?![^\[]*\])", body)  # commas inside a [list] belong to its value
+        fields = dict(item.split("=", 1) for item in items if "=" in item)
+        if not name or any("=" not in item for item in items if item):
             raise ValueError(f"--variant expects NAME:field=value,..., got {spec!r}")
         values = {k.strip(): _value(v.strip()) for k, v in fields.items()}
         reject_unknown_keys(RegistrationConfig, values)
