@@ -93,7 +93,7 @@ fflogo_localizer:
       polish_coarse_points: 500  # LocalizerConfig.polish_coarse_points (see its comment in fflogo_core)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate
-      min_fitness: 0.5  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
+      min_fitness: 0.45  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
       max_inlier_rmse: 0.07  # gate: reject a result whose inlier RMSE (m) is above this
       max_jump_translation: 0.25  # gate: reject a tracking result farther (m) from the prediction than this
       max_jump_rotation_deg: 15.0  # gate: reject a tracking result rotated (deg) from the prediction more than this

@@ -109,8 +109,9 @@ class LocalizerConfig:
     # A floor only: the relative tests (fitness_drop_ratio, fallback_fitness_ratio against the recent median) catch
     # a slide. On clean (analytic) stereo a correct pose scores 0.86-0.99 and an ICP slide 0.3-0.56; on matcher stereo
     # (the bundled demo) the true pose itself scores 0.57-0.92 with the scene, and 0.65 lost 30 of its 200 frames
-    # (BENCHMARKS.md, "The gate on matcher stereo").
-    min_fitness: float = 0.5
+    # (BENCHMARKS.md, "The gate on matcher stereo"); in the warehouse drive vga_ware it dips to 0.49 for 2 s, which
+    # 0.5 lost (0.45 since 2026-12-23: real time 85.5-87 -> 97.5-99.5 % posed, BENCHMARKS.md "The tracking floor").
+    min_fitness: float = 0.45
     # Inlier RMSE of a correct pose is ~ the stereo noise (4-5 cm) at eval_distance 0.1 m; 0.07 m means "smeared".
     max_inlier_rmse: float = 0.07
     # Jump between refined and predicted pose while tracking. Translation: a wheeled robot cannot change its speed
