@@ -1,6 +1,7 @@
 """Registration configuration: the paper's defaults, and every choice beyond the paper behind a flag."""
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field, fields, replace
 from functools import cache
 from typing import Any, Literal, get_args, get_origin, get_type_hints
@@ -53,6 +54,24 @@ def check_choices(instance: Any) -> None:
         value = getattr(instance, name)
         if value not in allowed:
             raise ValueError(f"{type(instance).__name__}.{name} must be one of {list(allowed)}, got {value!r}")
+
+
+def parse_value(text: str) -> Any:
+    """A command-line field value: JSON (numbers, true/false, lists), True/False, or else the plain string."""
+    if text in ("True", "False"):
+        return text == "True"
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """{field: value} of FIELD=VALUE items (values as parse_value reads them)."""
+    bad = [item for item in items if "=" not in item]
+    if bad:
+        raise ValueError(f"expected FIELD=VALUE, got {bad}")
+    return {k.strip(): parse_value(v.strip()) for k, v in (item.split("=", 1) for item in items)}
 
 
 def reject_unknown_keys(cls: type, data: dict[str, Any]) -> None:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from fflogo_core.bench.methods import _value
+from fflogo_core.config import parse_overrides
 from fflogo_core.bench.sets import detect, set_refs
 
 
@@ -19,7 +19,7 @@ def pair_jobs(datasets: list[str], overrides: list[str], seed: int = 0, limit: i
               thresholds: int = 0) -> list[tuple]:
     """(ref, thresholds, seed + i, overrides) for pair i of the sets, limit pairs per set evenly spaced (None: all),
     at each set's thresholds[thresholds] (its last when it has fewer)."""
-    values = {k: _value(v) for k, v in (item.split("=", 1) for item in overrides)}
+    values = parse_overrides(overrides)
     jobs: list[tuple] = []
     for root in datasets:
         bench_set = detect(root)

@@ -17,7 +17,7 @@ import numpy as np
 
 from fflogo_core import RegistrationConfig, register
 from fflogo_core.bench.data import list_pairs, load_pair
-from fflogo_core.bench.methods import _value
+from fflogo_core.config import parse_overrides
 from fflogo_core.bench.metrics import pair_errors
 from fflogo_core.features.base import Cloud
 from fflogo_core.geometry import knn_search, transform_points
@@ -49,7 +49,7 @@ def main() -> None:
     ap.add_argument("--motions", type=int, default=4)
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="RegistrationConfig overrides")
     args = ap.parse_args()
-    cfg = RegistrationConfig.preset("outdoor", **{k: _value(v) for k, v in (item.split("=", 1) for item in args.set)})
+    cfg = RegistrationConfig.preset("outdoor", **parse_overrides(args.set))
     distance = cfg.icp_max_distance_factor * cfg.voxel_size
     refs = [r for r in list_pairs(args.root, "kitti-sl", args.motions) if not args.pairs or any(p in r.name for p in args.pairs)]
     for ref in refs:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import importlib
-import json
 import logging
 import re
 import time
@@ -230,29 +229,18 @@ def _logo_ablation() -> list[Method]:
                    optional=True) for key, (label, over) in LOGO_ABLATION.items()]
 
 
-def _value(text: str) -> Any:
-    """A variant's field value: JSON (numbers, true/false, lists), True/False, or else the plain string."""
-    if text in ("True", "False"):
-        return text == "True"
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def variant_methods(specs: tuple[str, ...], weights_path: str | None = None) -> list[Method]:
     """Ours with RegistrationConfig overrides from `NAME:field=value,...` specs (refine / features fields pick the
     mode and backend; default logo / auto), named 'v-NAME'; unknown fields raise ValueError."""
-    from ..config import RegistrationConfig, reject_unknown_keys
+    from ..config import RegistrationConfig, parse_overrides, reject_unknown_keys
 
     out = []
     for spec in specs:
         name, _, body = spec.partition(":")
-        items = re.split(r",(?![^\[]*\])", body)  # commas inside a [list] belong to its value
-        fields = dict(item.split("=", 1) for item in items if "=" in item)
-        if not name or any("=" not in item for item in items if item):
+        items = [item for item in re.split(r",(?![^\[]*\])", body) if item]  # a [list] keeps its commas
+        if not name or any("=" not in item for item in items):
             raise ValueError(f"--variant expects NAME:field=value,..., got {spec!r}")
-        values = {k.strip(): _value(v.strip()) for k, v in fields.items()}
+        values = parse_overrides(items)
         reject_unknown_keys(RegistrationConfig, values)
         refine, features = values.pop("refine", "logo"), values.pop("features", "auto")
         over = (("weights_path", weights_path),) if weights_path else ()

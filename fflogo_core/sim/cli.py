@@ -138,15 +138,14 @@ def _run_bag(args: argparse.Namespace) -> int:
 
 def _run_calibrate(args: argparse.Namespace) -> int:
     from .calibrate import CalibrationConfig, analytic_kitti, figure, real_views, sim_views, summarise, table
-    from ..bench.methods import _value
-    from ..config import reject_unknown_keys
+    from ..config import parse_overrides, reject_unknown_keys
     from .stereo import StereoConfig, stereo_preset
 
     cfg = CalibrationConfig(frames=args.frames)
     if not args.real.is_dir():
         raise FileNotFoundError(f"no KITTI-SL folder at {args.real} (pass --real)")
     real = real_views(args.real)
-    overrides = {k: _value(v) for k, v in (item.split("=", 1) for item in args.set)}
+    overrides = parse_overrides(args.set)
     reject_unknown_keys(StereoConfig, overrides)
     models = {"matcher": stereo_preset("kitti", **overrides), "analytic": analytic_kitti()}
     results = {"real": summarise(real, models["matcher"], cfg)}  # the KITTI rig's image for the real views too
