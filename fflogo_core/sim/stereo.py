@@ -224,8 +224,9 @@ STEREO_PRESETS: dict[str, StereoConfig] = {
     # texture filter and disparity offset chosen by `fflogo simulate calibrate` against kitti_sl_dev (BENCHMARKS.md,
     # stereo realism)
     "kitti": StereoConfig(model="matcher", width=1242, height=375, hfov_deg=81.4, baseline=0.54, min_range=1.0,
-                          max_range=40.0, disparity_offset=-0.3, matcher=MatcherConfig(num_disparities=128, block_size=5, texture_threshold=1.0,
-                                                                texture=TextureConfig(blur=0.8))),
+                          max_range=40.0, disparity_offset=-0.3,
+                          matcher=MatcherConfig(num_disparities=128, block_size=5, texture_threshold=1.0,
+                                                texture=TextureConfig(blur=0.8))),
 }
 
 
