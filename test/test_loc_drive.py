@@ -16,8 +16,8 @@ pytestmark = pytest.mark.skipif(not DEMO.is_dir(), reason="bundled demo bag miss
 
 @pytest.fixture(scope="module")
 def demo() -> Drive:
-    """The first 170 frames (17 s) of the demo drive, with its map and extrinsic."""
-    return read_drive(DEMO, max_frames=170)
+    """The 200 frames (20 s) of the demo drive, with its map and extrinsic."""
+    return read_drive(DEMO)
 
 
 def test_short_drive_meets_the_accuracy_targets(demo: Drive) -> None:
@@ -47,21 +47,23 @@ def test_spliced_kidnap_is_detected_and_relocalized(demo: Drive) -> None:
 
 
 def test_frames_that_fit_their_true_pose_poorly_stay_tracked(demo: Drive) -> None:
-    # Frames 145-169 of the matcher-stereo demo: the true pose itself fits only 0.57-0.67 of the points in 150-169
-    # (streaks, wall mismatches), below the old 0.65 floor, which lost the track there for 3 s (BENCHMARKS.md,
-    # "The gate on matcher stereo"). The relative tests, not the floor, must decide.
+    # Frames 170-194 of the matcher-stereo demo: the true pose itself fits only 0.57-0.66 of the points in 175-194
+    # (streaks, wall mismatches), below the old 0.65 floor, which lost such a stretch for 3 s in the demo before
+    # (BENCHMARKS.md, "The gate on matcher stereo"). The relative tests, not the floor, must decide.
     from fflogo_core.localization import Localizer
 
     loc = Localizer(demo.map_points, LocalizerConfig(T_base_sensor=demo.T_base_sensor))
-    part = demo.frames[145:170]
-    true_fit = truth_fitness(Drive(part[5:], demo.truth, demo.T_base_sensor, demo.map_points), loc)
+    part = demo.frames[160:195]  # localized from frame 160, where the truth fits 0.8
+    true_fit = truth_fitness(Drive(part[15:], demo.truth, demo.T_base_sensor, demo.map_points), loc)
     # the premise: the truth fits this poorly
     assert true_fit["frames"] == 20 and true_fit["min"] < 0.62 and true_fit["median"] < 0.65
     assert true_fit["below_0.65"] > true_fit["below_min_fitness"]
     estimates = [loc.process(p, s) for s, p in part]
-    errors = [registration_errors(e.pose, demo.truth[round(e.stamp, 6)])[1] for e in estimates if e.accepted]
     # frame 0's global pose is confirmed by frame 1's search (global_confirm_frames)
-    assert estimates[1].accepted and len(errors) >= 22, [e.reason for e in estimates if not e.accepted]
+    assert estimates[1].accepted, estimates[1].reason
+    poor = estimates[10:]
+    errors = [registration_errors(e.pose, demo.truth[round(e.stamp, 6)])[1] for e in poor if e.accepted]
+    assert len(errors) >= 23, [e.reason for e in poor if not e.accepted]
     assert max(errors) < 0.1
 
 

@@ -25,11 +25,16 @@ LIDAR_HEIGHT = 1.0  # mapping LiDAR height above the floor
 
 @dataclass
 class DriveConfig:
-    """Trajectory parameters: speed range, lateral acceleration, clearance and body wobble."""
+    """Trajectory parameters: speed range, lateral acceleration, yaw rate, clearance and body wobble."""
 
     v_min: float = 0.3
     v_max: float = 1.5
     a_lat: float = 0.6
+    # a wheeled base turns at a bounded rate: it slows in curves to keep its yaw rate, and where the route doubles
+    # back (a dead end, the end of an aisle) it stops and turns in place (nav2's rotate-to-heading runs at ~1 rad/s)
+    max_yaw_rate_deg: float = 60.0
+    max_yaw_accel_deg: float = 180.0
+    turn_in_place_deg: float = 45.0  # heading error beyond which the base stops and turns in place
     clearance: float = 0.6
     goal_clearance: float = 1.0
     wobble_deg: float = 0.6
@@ -144,19 +149,8 @@ def drive(scene: Scene, rng: np.random.Generator, duration: float, rate: float, 
     v_des = cfg.v_min + (cfg.v_max - cfg.v_min) * (0.25 + 0.75 * noise)
     ramp = min(int(rate), len(v_des))  # gentle start (over the whole drive when it is under a second)
     v_des[:ramp] *= np.linspace(0.5, 1.0, ramp)
-    s, ss, v = 0.0, [], []
-    for k in range(n):
-        vk = v_des[k]
-        kap = float(np.interp(s, s_path, kappa))
-        vk = float(np.clip(min(vk, np.sqrt(cfg.a_lat / max(kap, 1e-6))), cfg.v_min, cfg.v_max))
-        if v:  # limit acceleration to 1 m/s^2
-            vk = float(np.clip(vk, v[-1] - dt, v[-1] + dt))
-        ss.append(min(s, s_path[-1]))
-        v.append(vk)
-        s += vk * dt
-    ss = np.asarray(ss)
+    ss, yaw, v = _follow(s_path, yaw_path, kappa, v_des, dt, cfg)
     x, y = np.interp(ss, s_path, path[:, 0]), np.interp(ss, s_path, path[:, 1])
-    yaw = np.interp(ss, s_path, yaw_path)
     tt = np.arange(n) * dt
     ph = rng.uniform(0, 2 * np.pi, 4)
     fr = rng.uniform(0.4, 1.6, 4)
@@ -170,6 +164,32 @@ def drive(scene: Scene, rng: np.random.Generator, duration: float, rate: float, 
         out.append((start_time + k * dt, make_transform(R, (x[k], y[k], z[k]))))
     log.debug("drive: %d frames, %.1f m, mean speed %.2f m/s", n, ss[-1], np.mean(v))
     return out
+
+
+def _follow(s_path: np.ndarray, yaw_path: np.ndarray, kappa: np.ndarray, v_des: np.ndarray, dt: float,
+            cfg: DriveConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arc length, yaw and speed per frame along the path: speed in [v_min, v_max] capped by lateral acceleration and
+    the yaw rate in curves (+-1 m/s^2), yaw following the path's heading at bounded rate and acceleration, a stop and
+    a turn in place where the heading lags more than turn_in_place_deg (the route doubles back)."""
+    w_max, a_w = np.radians(cfg.max_yaw_rate_deg), np.radians(cfg.max_yaw_accel_deg)
+    s, heading, w, ss, yaws, v = 0.0, float(yaw_path[0]), 0.0, [], [], []
+    for k in range(len(v_des) - 1):
+        ss.append(min(s, s_path[-1]))
+        yaws.append(heading)
+        kap = max(float(np.interp(s, s_path, kappa)), 1e-6)
+        cap = min(v_des[k], np.sqrt(cfg.a_lat / kap), w_max / kap)
+        ahead = s + (v[-1] ** 2 / 2.0 + v[-1] * dt if v else 0.0)  # where it could stop (1 m/s^2)
+        turning = abs(float(np.interp(ahead, s_path, yaw_path)) - heading) > np.radians(cfg.turn_in_place_deg)
+        vk = 0.0 if turning else float(np.clip(cap, cfg.v_min, cfg.v_max))
+        if v:  # limit acceleration to 1 m/s^2
+            vk = float(np.clip(vk, max(v[-1] - dt, 0.0), v[-1] + dt))
+        v.append(vk)
+        s += vk * dt
+        err = float(np.interp(min(s, s_path[-1]), s_path, yaw_path)) - heading
+        w_des = np.sign(err) * min(w_max, abs(err) / dt, np.sqrt(2.0 * a_w * abs(err)))  # brakes before the heading
+        w = float(np.clip(w_des, w - a_w * dt, w + a_w * dt))
+        heading += w * dt
+    return np.asarray(ss), np.asarray(yaws), np.asarray(v)
 
 
 def camera_pose(T_map_base: np.ndarray) -> np.ndarray:
