@@ -439,3 +439,40 @@ def test_a_poorer_fitting_stretch_runs_the_fallback_once_not_on_every_frame(loca
     ran = [i for i, e in enumerate(out) if i >= 6 and "fallback" in e.timings]
     assert ran and ran[0] == 6 and len(ran) <= 2, ran
     assert all(registration_errors(e.pose, T)[1] < 0.05 for e, (_, T) in zip(out[6:], poses[6:]))
+
+
+def test_a_fallback_that_finds_the_tracked_pose_again_is_judged_as_tracking(localizer_factory, scene: SyntheticScene,
+                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """From frame 6 on the frames fit 0.8-0.9 of the recent fitness (stray points; in a turn in place it is the
+    changing view): tracking's pose passes its drop ratio (0.8) but runs the fallback, and the fallback returns the
+    same pose a hair better. The frame is a tracked one, judged by tracking's ratio, not the fallback's 0.9."""
+    from fflogo_core.localization.alignment import score
+
+    def run(same: bool) -> list:
+        loc = localizer_factory()
+        if not same:
+            loc.cfg = replace(loc.cfg, same_pose_translation=-1.0)  # the rule off: the fallback's ratio decides
+
+        def fallback(sensor, frame, prediction):  # the tracked pose again, fitting 0.002 better
+            al = score(loc.map, frame, loc._refine(frame, prediction, {}), loc.cfg.eval_distance)
+            return replace(al, fitness=al.fitness + 0.002)
+
+        monkeypatch.setattr(loc, "_fallback", fallback)
+        poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 10, 0.0)
+        rng, stray = np.random.default_rng(31), np.random.default_rng(32)
+        out = []
+        for i, (stamp, T) in enumerate(poses):
+            pts = scene.frame(T, rng)
+            if i >= 6:
+                pts = np.vstack([pts, stray.uniform((-0.8, -0.5, 1.0), (0.8, 0.5, 1.8), size=(700, 3))])
+            out.append(loc.process(pts, stamp))
+        return out
+
+    out = run(same=True)
+    tracked = [e for e in out[:6] if e.accepted]
+    drop = out[6].fitness / np.median([e.fitness for e in tracked])
+    assert len(tracked) >= 3 and 0.8 < drop < 0.9, drop  # the premise: between the two ratios
+    assert out[6].accepted and out[6].mode == "tracking" and "fallback" in out[6].timings, out[6].reason
+    assert all(e.accepted for e in out[6:])
+    assert not run(same=False)[6].accepted  # without the rule the fallback's stricter ratio rejects it
+

@@ -140,6 +140,9 @@ class LocalizerConfig:
     # as well as the frames before it, while an alias (a rotated or shifted look-alike near the prediction, as after
     # a sudden 1.9 m jump of the input) fits 0.72-0.80 of them (BENCHMARKS.md, issue 13).
     fallback_fitness_ratio: float = 0.9
+    # A fallback pose this close to tracking's own (which passed the gate) is no correction: tracking's ratio applies.
+    same_pose_translation: float = 0.05
+    same_pose_rotation_deg: float = 1.0
     fallback_radius: float = 1.0
     fallback_max_hypotheses: int = 3
     # 'ff' also ranks the prediction turned in place by multiples of this (deg; 0: off) next to the FF poses.

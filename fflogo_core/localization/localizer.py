@@ -346,6 +346,10 @@ class Localizer:
         if not candidates:
             return None, "fallback" if c.fallback != "none" else "tracking", "; ".join(reasons)
         best, mode = max(candidates, key=lambda x: x[0].fitness)
+        if mode == "fallback" and verdict.accepted and self._same_pose(best.pose, al.pose):
+            # the fallback found the tracked pose again: no correction, so tracking's drop ratio applies (in a turn in
+            # place the view fits 0.86 of the frames before it, and the stricter fallback ratio lost the track)
+            mode = "tracking"
         ratio = c.fallback_fitness_ratio if mode == "fallback" else c.fitness_drop_ratio
         if best.fitness < ratio * usual:  # a kidnap or jump often leaves a poor fit, or an alias, near the old place
             return None, mode, f"{mode} fitness {best.fitness:.3f} < {ratio:.2f} x recent {usual:.3f}"
@@ -355,6 +359,11 @@ class Localizer:
             # every frame of a poorer-fitting stretch runs the fallback, ~10x tracking's cost, and drops frames)
             self._recent_fitness.clear()
         return checked
+
+    def _same_pose(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """Whether two poses are within same_pose_translation / same_pose_rotation_deg of each other."""
+        dt, dr = pose_jump(a, b)
+        return dt <= self.cfg.same_pose_translation and dr <= self.cfg.same_pose_rotation_deg
 
     def _usual_fitness(self) -> float:
         """Median fitness of the last accepted frames (0 when none since the last global pose)."""
