@@ -80,6 +80,18 @@ def test_constant_velocity_prediction() -> None:
     assert dt < 1e-3 and dr < 1e-3
 
 
+def test_a_corrected_pose_keeps_the_velocity_the_track_had() -> None:
+    step = xyz_rpy_to_matrix((0.05, 0.0, 0.0), (0.0, 0.0, 0.0))  # 0.5 m/s
+    fix = xyz_rpy_to_matrix((0.0, 0.3, 0.0), (0.0, 0.0, 0.0))  # a fallback moves the track 0.3 m sideways
+    for keep, expected in ((True, fix @ step @ step @ step), (False, fix @ step @ step @ fix @ step)):
+        model = MotionModel(max_dt=1.0)
+        model.update(np.eye(4), 0.0)
+        model.update(step, 0.1)
+        model.update(fix @ step @ step, 0.2, keep_velocity=keep)
+        dt, _ = pose_jump(model.predict(0.3), expected)
+        assert dt < 1e-9, (keep, dt)  # kept: on at 0.5 m/s; not kept: the 0.3 m correction repeats as motion
+
+
 def test_constant_velocity_stale_gap_predicts_no_motion() -> None:
     model = MotionModel(max_dt=0.5)
     T0 = np.eye(4)

@@ -143,6 +143,8 @@ class LocalizerConfig:
     # A fallback pose this close to tracking's own (which passed the gate) is no correction: tracking's ratio applies.
     same_pose_translation: float = 0.05
     same_pose_rotation_deg: float = 1.0
+    # An accepted fallback pose keeps the velocity the track had (the correction is no motion of the robot).
+    fallback_keeps_velocity: bool = True
     fallback_radius: float = 1.0
     fallback_max_hypotheses: int = 3
     # 'ff' also ranks the prediction turned in place by multiples of this (deg; 0: off) next to the FF poses.

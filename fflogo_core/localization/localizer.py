@@ -590,7 +590,10 @@ class Localizer:
         self._rejections = 0
         self._pending = None
         self._recent_fitness.append(al.fitness)
-        self.motion.update(al.pose, stamp, self._odom)
+        # a fallback corrects the track: the jump from the last pose is its error, and a velocity from it overshoots
+        # the frames after it (on vga_ware3 the catch-up slid from 0.24 to 0.47 m off)
+        keep = mode == "fallback" and self.cfg.fallback_keeps_velocity
+        self.motion.update(al.pose, stamp, self._odom, keep_velocity=keep)
         self._last_pose = al.pose.copy()
         self._last_stamp = stamp
         self._last_covariance = al.covariance

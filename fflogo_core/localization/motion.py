@@ -50,10 +50,11 @@ class MotionModel:
         self.odom: np.ndarray | None = None  # T_odom_base at the last accepted pose, when odometry gave one
         self.twist = np.zeros(6)  # (v_xyz, w_rotvec) per second, in the body frame
 
-    def update(self, pose: np.ndarray, stamp: float, odom: np.ndarray | None = None) -> None:
+    def update(self, pose: np.ndarray, stamp: float, odom: np.ndarray | None = None, keep_velocity: bool = False) -> None:
         """Record an accepted pose (and the odometry pose at its stamp, if any); the velocity is the body-frame
-        increment from the previous pose over dt."""
-        if self.pose is not None and self.stamp is not None:
+        increment from the previous pose over dt, or the one before when keep_velocity (the pose corrects an error of
+        the previous one: the increment between them is that error, not motion)."""
+        if self.pose is not None and self.stamp is not None and not keep_velocity:
             dt = stamp - self.stamp
             if 0.0 < dt <= self.max_dt:
                 self.twist = se3_log(invert(self.pose) @ pose) / dt
