@@ -220,3 +220,5 @@ def test_a_run_started_from_weights_begins_there_and_can_keep_its_skip_scale(run
                       prepare=PREP, loss=LOSS, init_weights=start)
     with pytest.raises(ValueError, match="differs"):
         train(cfg, pairs, pairs[:1], progress=False)
+    with pytest.raises(ValueError, match="fixed-skip-scale"):  # resuming the fixed run with s trained again
+        run(pairs, tmp_path / "fixed", 3, init_weights=start)

@@ -124,6 +124,11 @@ def load_last(path: Path, net: FFNet, opt: torch.optim.Optimizer, sched: LRSched
     if ts["train_set"] != train_set:
         raise ValueError(f"{path} was trained on other pairs ({len(ts['train_set'])} files, now {len(train_set)}); "
                          "resuming needs the same training set (or pass --no-resume)")
+    trained = sum(len(g["params"]) for g in ckpt["optimizer"]["param_groups"])
+    trains = sum(len(g["params"]) for g in opt.param_groups)
+    if trained != trains:
+        raise ValueError(f"{path} trained {trained} parameter tensors, this run trains {trains}: resume with the "
+                         "checkpoint's --fixed-skip-scale setting (or pass --no-resume)")
     net.load_state_dict(ckpt["state_dict"])
     opt.load_state_dict(ckpt["optimizer"])
     sched.load_state_dict(ckpt["scheduler"])
