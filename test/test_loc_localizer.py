@@ -475,4 +475,3 @@ def test_a_fallback_that_finds_the_tracked_pose_again_is_judged_as_tracking(loca
     assert out[6].accepted and out[6].mode == "tracking" and "fallback" in out[6].timings, out[6].reason
     assert all(e.accepted for e in out[6:])
     assert not run(same=False)[6].accepted  # without the rule the fallback's stricter ratio rejects it
-

@@ -53,11 +53,10 @@ def test_drive_is_smooth_planar_and_collision_free():
     assert 0.05 < tilt.max() < 2.0  # small pitch/roll wobble
 
 
-def _yaw_and_steps(frames: list) -> tuple[np.ndarray, np.ndarray]:
-    """Unwrapped yaw (deg) and planar step length (m) of each frame of a drive."""
+def _yaw_and_moves(frames: list) -> tuple[np.ndarray, np.ndarray]:
+    """Unwrapped yaw (deg) of each frame of a drive and its planar move (m) to the next."""
     yaw = np.degrees(np.unwrap([np.arctan2(T[1, 0], T[0, 0]) for _, T in frames]))
-    xy = np.array([T[:2, 3] for _, T in frames])
-    return yaw, np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    return yaw, np.diff(np.array([T[:2, 3] for _, T in frames]), axis=0)
 
 
 def test_drive_turns_at_a_bounded_rate_and_in_place_where_the_route_doubles_back():
@@ -67,7 +66,8 @@ def test_drive_turns_at_a_bounded_rate_and_in_place_where_the_route_doubles_back
     cfg = DriveConfig()
     # warehouse 3100001 drives into the end of an aisle: the old drive flipped its heading by ~180 deg in one frame
     _, frames, _ = plan_drive(3_100_001, BagConfig(family="warehouse", duration=20.0))
-    yaw, step = _yaw_and_steps(frames)
+    yaw, moves = _yaw_and_moves(frames)
+    step = np.linalg.norm(moves, axis=1)
     rate = np.abs(np.diff(yaw)) * 10.0
     assert rate.max() <= cfg.max_yaw_rate_deg + 1e-6
     assert np.abs(np.diff(rate)).max() <= cfg.max_yaw_accel_deg * 0.1 + 1e-6  # deg/s change per 0.1 s frame
@@ -75,7 +75,6 @@ def test_drive_turns_at_a_bounded_rate_and_in_place_where_the_route_doubles_back
     assert np.abs(np.diff(yaw))[still].sum() > 90.0  # it stopped and turned in place
     assert step.max() <= cfg.v_max * 0.1 + 1e-6
     mov = step > 0.02  # while it drives, it looks where it goes (within the turn-in-place lag)
-    xy = np.array([T[:2, 3] for _, T in frames])
-    d = np.diff(xy, axis=0)[mov]
+    d = moves[mov]
     lag = np.degrees(np.abs(np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - np.radians(yaw[1:][mov]))))))
     assert np.percentile(lag, 95) < cfg.turn_in_place_deg
