@@ -10,8 +10,9 @@ base_link (x forward, y left, z up; cm).
     python tools/track_from_truth.py out/drives_b/vga_ware/demo [--every 5] [--perturb 0.05 1.0] \
         [--set max_track_points=8000] [--set icp_kernel_scale=0.05] ...
 
-Each --set is one more row, LocalizerConfig fields over the defaults (the first row is the default); every row
-starts from the same offsets.
+Each --set is one more row, LocalizerConfig fields over the defaults (parsed as `localization.bench --variant`; the
+first row is the default); every row starts from the same offsets, and a row that changes the map's settings gets
+its own map.
 """
 from __future__ import annotations
 
@@ -19,12 +20,11 @@ import argparse
 from dataclasses import replace
 
 import numpy as np
-import yaml
 from scipy.spatial.transform import Rotation
 
 from fflogo_core.geometry import registration_errors
 from fflogo_core.localization.alignment import icp_point_to_plane
-from fflogo_core.localization.bench import read_drive
+from fflogo_core.localization.bench import parse_variant, read_drive
 from fflogo_core.localization.config import LocalizerConfig
 from fflogo_core.localization.localizer import tracking_frame, valid_points
 from fflogo_core.localization.map import LocalizationMap
@@ -66,10 +66,19 @@ def main() -> None:
     args = ap.parse_args()
     drive = read_drive(args.bag)
     base = LocalizerConfig(T_base_sensor=drive.T_base_sensor)
-    lmap = LocalizationMap(drive.map_points, base.map_voxel, base.map_normal_radius, base.map_normal_max_nn, base.map_tile)
+    maps: dict[tuple, LocalizationMap] = {}
     for spec in [""] + args.set:
-        fields = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in spec.split(",") if kv)}
-        e = errors(drive, lmap, replace(base, **fields), max(args.every, 1), tuple(args.perturb))
+        fields = parse_variant(f"row:{spec}")[1]
+        if "prior" in fields:
+            raise SystemExit("--set: 'prior' is a bench variant key; this tool has no motion prior")
+        cfg = replace(base, **fields)
+        key = (cfg.map_voxel, cfg.map_normal_radius, cfg.map_normal_max_nn, cfg.map_tile)
+        if key not in maps:
+            maps[key] = LocalizationMap(drive.map_points, *key)
+        e = errors(drive, maps[key], cfg, max(args.every, 1), tuple(args.perturb))
+        if not len(e):
+            print(f"{spec or 'default':40s} no frame with a ground truth and enough points")
+            continue
         te = 100.0 * e[:, 0]
         print(f"{spec or 'default':40s} frames {len(e):3d}  TE median {np.median(te):.2f} / p95 {np.percentile(te, 95):.2f} cm  "
               f"RE median {np.median(e[:, 1]):.3f} deg  base_link median {np.round(100.0 * np.median(e[:, 2:], axis=0), 2)} cm")
