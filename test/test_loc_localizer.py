@@ -475,3 +475,63 @@ def test_a_fallback_that_finds_the_tracked_pose_again_is_judged_as_tracking(loca
     assert out[6].accepted and out[6].mode == "tracking" and "fallback" in out[6].timings, out[6].reason
     assert all(e.accepted for e in out[6:])
     assert not run(same=False)[6].accepted  # without the rule the fallback's stricter ratio rejects it
+
+
+def _blinded(loc: Localizer, scene: SyntheticScene, poses: list[tuple[float, np.ndarray]], blind: range,
+             odom: list[np.ndarray] | None = None) -> list[tuple[str, str, float]]:
+    """(status, mode, TE m) per frame; the frames in blind see a wall of clutter 0.5 m ahead; odom: T_odom_base per
+    frame (the wheel odometry), or none."""
+    rng = np.random.default_rng(9)
+    out = []
+    for i, (stamp, T) in enumerate(poses):
+        pts = scene.frame(T, rng)
+        if i in blind:
+            pts = rng.uniform((-1.0, -0.8, 0.4), (1.0, 0.8, 0.6), size=(3000, 3))
+        e = loc.process(pts, stamp, None if odom is None else odom[i])
+        out.append((e.status, e.mode, registration_errors(e.pose, T)[1] if e.pose is not None else np.nan))
+    return out
+
+
+@pytest.mark.parametrize("bridge", [5.0, 0.0])
+def test_lost_with_odometry_tracks_again_from_its_prediction(localizer_factory, scene: SyntheticScene, bridge: float) -> None:
+    loc = localizer_factory(odometry_bridge_max_distance=bridge)
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 16, 0.0)
+    drift = xyz_rpy_to_matrix((0.02, 0.0, 0.0), (0.0, 0.0, 0.0))  # the odometry reads 2 cm / frame too far
+    odom = [T @ np.linalg.matrix_power(drift, i) for i, (_, T) in enumerate(poses)]
+    seen = _blinded(loc, scene, poses, range(5, 9), odom)
+    assert seen[4][:2] == ("tracking", "tracking")
+    assert seen[6][0] == "lost" and seen[8][0] == "lost"  # blinded: lost (two rejections), nothing to track
+    if bridge:  # the first frame that sees the room again is tracked from the odometry's prediction
+        assert seen[9][0] == "tracking" and seen[9][1] in ("tracking", "fallback") and seen[9][2] < 0.05
+    else:  # the whole-map search, flagged until a second search agrees
+        assert seen[9][:2] == ("lost", "global") and seen[10][:2] == ("tracking", "global")
+    assert all(s[0] == "tracking" and s[2] < 0.05 for s in seen[11:])
+
+
+def test_odometry_too_far_from_the_last_pose_bridges_nothing(localizer_factory, scene: SyntheticScene) -> None:
+    loc = localizer_factory(odometry_bridge_max_distance=0.5)  # the blind covers 0.16 m, the odometry says 1.6 m
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 12, 0.0)
+    slip = xyz_rpy_to_matrix((0.4, 0.0, 0.0), (0.0, 0.0, 0.0))  # wheels spinning while blinded: 0.4 m a frame
+    odom = [T @ np.linalg.matrix_power(slip, min(max(i - 5, 0), 4)) for i, (_, T) in enumerate(poses)]
+    seen = _blinded(loc, scene, poses, range(5, 9), odom)
+    assert seen[9][:2] == ("lost", "global")  # no tracking from a prediction the odometry cannot vouch for
+    assert all(not (s[0] == "tracking" and s[2] > 0.3) for s in seen)
+
+
+def test_a_kidnap_with_odometry_is_not_tracked_at_the_old_place(localizer_factory, scene: SyntheticScene) -> None:
+    loc = localizer_factory(odometry_bridge_max_distance=5.0)
+    before = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 10, 0.0)
+    after = _segment(xyz_rpy_to_matrix((10.0, 6.5, 0.0), (0.0, 0.0, -2.2)), 10, 1.0)
+    # the wheels never saw the robot carried away: the odometry goes on from the old place
+    carried = before[-1][1] @ np.linalg.inv(after[0][1])
+    odom = [T for _, T in before] + [carried @ T for _, T in after]
+    rng = np.random.default_rng(5)
+    res = []
+    for (stamp, T), o in zip(before + after, odom):
+        e = loc.process(scene.frame(T, rng), stamp, o)
+        res.append((e, registration_errors(e.pose, T)[1] if e.pose is not None else np.nan))
+    k = len(before)
+    assert not res[k][0].accepted
+    back = next(i for i in range(k, len(res)) if res[i][0].accepted)
+    assert back - k < 5 and res[back][0].mode == "global" and res[back][1] < 0.05
+    assert all(t <= 0.3 for e, t in res if e.accepted)

@@ -102,13 +102,13 @@ class GlobalLocalizer:
 
     def polish_all(self, frame: FramePoints, seeds: list[np.ndarray]) -> list[Alignment]:
         """polish of every seed, their ICPs side by side (one KD-tree query per iteration for all; the wide stage on
-        polish_coarse_points of the frame), each scored on the whole frame."""
+        polish_coarse_points of the frame, the fine one on polish_fine_points), each scored on the whole frame."""
         if not seeds:
             return []
         c = self.cfg
         T = np.asarray(seeds, dtype=np.float64)
         stages = ((thinned(frame, c.polish_coarse_points), 4.0 * c.icp_max_distance, 4.0 * c.icp_kernel_scale),
-                  (frame, c.icp_max_distance, c.icp_kernel_scale))
+                  (thinned(frame, c.polish_fine_points), c.icp_max_distance, c.icp_kernel_scale))
         for points, dist, kernel in stages:
             T = np.asarray(icp_point_to_plane_batch(self.map, [points] * len(T), T, dist, c.polish_icp_iterations, kernel,
                                                     c.icp_min_step))

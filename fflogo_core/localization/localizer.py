@@ -8,7 +8,9 @@ in-place spins; or the planar search, or the full pipeline on the crop), gated w
 moved beyond the base tracking limits is flagged as ambiguous if the search within jump_check_radius finds a distinct
 pose that fits better; a frame tracking cannot place after a gap re-searches around the prediction; after
 `max_consecutive_rejections` rejections in a row the localizer declares itself lost and runs global localization on
-that same frame. A pose of a whole-map search is accepted only once the searches of `global_confirm_frames`
+that same frame; optionally, with wheel odometry, a lost frame is first tracked from the odometry's prediction
+(within `odometry_bridge_max_distance` of odometry motion since the last pose, jump limits grown by
+`odometry_bridge_error`), and searched for only when that fails. A pose of a whole-map search is accepted only once the searches of `global_confirm_frames`
 frames in a row agree on it (one failed search between them tolerated; frames in between, given to `catch_up`, are
 tracked from it). A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
@@ -261,6 +263,13 @@ class Localizer:
         if n_track < c.min_frame_points:
             return self._reject(stamp, prediction, "global" if prediction is None else "tracking",
                                 f"weak overlap: {n_track} frame points < {c.min_frame_points}", n_track, timings)
+        if self._lost and prediction is not None and (limits := self._bridge_limits()) is not None:
+            al, mode, reason = self._track(sensor, frame, prediction, stamp, timings, limits)
+            if al is not None:
+                log.info("lost, and the odometry's prediction tracked again (%s)", mode)
+                self._lost = False
+                self._confirmed = []
+                return self._accept(al, stamp, mode, n_track, timings)
         if self._lost or prediction is None:
             return self._global(sensor, frame, stamp, prediction, timings)
         al, mode, reason = self._track(sensor, frame, prediction, stamp, timings)
@@ -314,15 +323,30 @@ class Localizer:
         c = self.cfg
         return max(c.max_jump_translation, c.max_speed * dt), max(c.max_jump_rotation_deg, c.max_yaw_rate_deg * dt)
 
+    def _bridge_limits(self) -> tuple[float, float] | None:
+        """Tracking jump limits (m, deg) for a lost frame predicted by the odometry from the last accepted pose (the
+        base limits plus odometry_bridge_error of the odometry's motion since), or None when there is no such
+        prediction or the odometry moved beyond odometry_bridge_max_distance (see LocalizerConfig)."""
+        c = self.cfg
+        if c.odometry_bridge_max_distance <= 0 or self._odom is None or self.motion.odom is None:
+            return None
+        dt, dr = pose_jump(self.motion.odom, self._odom)
+        if dt > c.odometry_bridge_max_distance:
+            return None
+        return c.max_jump_translation + c.odometry_bridge_error * dt, c.max_jump_rotation_deg + c.odometry_bridge_error * dr
+
     def _track(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, stamp: float,
-               timings: dict[str, float]) -> tuple[Alignment | None, Mode, str]:
-        """Refine from the prediction; if rejected or unusually poor, the fallback. Returns (alignment, mode, reason)."""
+               timings: dict[str, float], limits: tuple[float, float] | None = None) -> tuple[Alignment | None, Mode, str]:
+        """Refine from the prediction; if rejected or unusually poor, the fallback. Returns (alignment, mode, reason).
+        limits: the jump limits (m, deg) of tracking's gate and the fallback's; default _jump_limits of the time since
+        the last pose for tracking, fallback_max_jump_* for the fallback."""
         c = self.cfg
         t = time.perf_counter()
         T = self._refine(frame, prediction, timings)
         al = score(self.map, frame, T, c.eval_distance)
         timings["refine"] = time.perf_counter() - t
-        verdict = gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction, al.covariance)
+        bound = limits  # given: they bound the fallback too (the odometry's prediction, _bridge_limits)
+        verdict = gate(self._thresholds(*(limits or self._jump_limits(stamp))), al.fitness, al.inlier_rmse, T, prediction, al.covariance)
         usual = self._usual_fitness()
         if verdict.accepted and al.fitness >= c.fitness_consistency * usual:
             return self._checked(sensor, frame, prediction, al, "tracking", timings)
@@ -337,7 +361,7 @@ class Localizer:
             if fb is None:
                 reasons.append("fallback: no hypothesis")
             else:
-                v2 = gate(self._thresholds(c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg),
+                v2 = gate(self._thresholds(*(bound or (c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg))),
                           fb.fitness, fb.inlier_rmse, fb.pose, prediction, fb.covariance)
                 if v2.accepted:
                     candidates.append((fb, "fallback"))
