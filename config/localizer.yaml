@@ -91,7 +91,7 @@ fflogo_localizer:
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)
       polish_icp_iterations: 20  # ICP iterations per stage of the coarse-to-fine polish of global, fallback and check hypotheses
       polish_coarse_points: 500  # LocalizerConfig.polish_coarse_points (see its comment in fflogo_core)
-      polish_fine_points: 0  # LocalizerConfig.polish_fine_points (see its comment in fflogo_core)
+      search_fine_points: 0  # LocalizerConfig.search_fine_points (see its comment in fflogo_core)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate
       min_fitness: 0.45  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
@@ -121,8 +121,9 @@ fflogo_localizer:
       odometry_check_translation: 0.05  # odometry and constant velocity predictions further apart (m) than this (slip): LOGO runs from both, the better fit wins
       odometry_check_rotation_deg: 3.0  # the same check on rotation (deg)
       odometry_check_max_gap: 0.25  # that check only for frames at most this many s after the last pose
-      odometry_bridge_max_distance: 0.0  # LocalizerConfig.odometry_bridge_max_distance (see its comment in fflogo_core)
+      odometry_bridge_max_distance: 5.0  # LocalizerConfig.odometry_bridge_max_distance (see its comment in fflogo_core)
       odometry_bridge_error: 0.05  # LocalizerConfig.odometry_bridge_error (see its comment in fflogo_core)
+      odometry_bridge_floor: 0.15  # LocalizerConfig.odometry_bridge_floor (see its comment in fflogo_core)
       global_method: "planar"  # global localization: 'ff_logo' (FF on every map crop) or 'planar' (correlative search)
       planar_base_height: 0.0  # LocalizerConfig.planar_base_height (see its comment in fflogo_core)
       global_min_fitness: 0.55  # LocalizerConfig.global_min_fitness (see its comment in fflogo_core)

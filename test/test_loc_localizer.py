@@ -496,7 +496,7 @@ def _blinded(loc: Localizer, scene: SyntheticScene, poses: list[tuple[float, np.
 def test_lost_with_odometry_tracks_again_from_its_prediction(localizer_factory, scene: SyntheticScene, bridge: float) -> None:
     loc = localizer_factory(odometry_bridge_max_distance=bridge)
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 16, 0.0)
-    drift = xyz_rpy_to_matrix((0.02, 0.0, 0.0), (0.0, 0.0, 0.0))  # the odometry reads 2 cm / frame too far
+    drift = xyz_rpy_to_matrix((0.004, 0.0, 0.0), (0.0, 0.0, 0.0))  # the odometry reads 10 % too far
     odom = [T @ np.linalg.matrix_power(drift, i) for i, (_, T) in enumerate(poses)]
     seen = _blinded(loc, scene, poses, range(5, 9), odom)
     assert seen[4][:2] == ("tracking", "tracking")
@@ -519,7 +519,7 @@ def test_odometry_too_far_from_the_last_pose_bridges_nothing(localizer_factory, 
 
 
 def test_a_kidnap_with_odometry_is_not_tracked_at_the_old_place(localizer_factory, scene: SyntheticScene) -> None:
-    loc = localizer_factory(odometry_bridge_max_distance=5.0)
+    loc = localizer_factory()  # the odometry bridge on, as by default
     before = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 10, 0.0)
     after = _segment(xyz_rpy_to_matrix((10.0, 6.5, 0.0), (0.0, 0.0, -2.2)), 10, 1.0)
     # the wheels never saw the robot carried away: the odometry goes on from the old place
@@ -535,3 +535,18 @@ def test_a_kidnap_with_odometry_is_not_tracked_at_the_old_place(localizer_factor
     back = next(i for i in range(k, len(res)) if res[i][0].accepted)
     assert back - k < 5 and res[back][0].mode == "global" and res[back][1] < 0.05
     assert all(t <= 0.3 for e, t in res if e.accepted)
+
+
+def test_after_a_bridged_loss_poses_must_agree_with_the_odometrys_dead_reckoning(localizer_factory,
+                                                                                  scene: SyntheticScene) -> None:
+    loc = localizer_factory()
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 26, 0.0)
+    # exact odometry until the bridge, then frozen (a wheel encoder that stopped counting): the track goes on, the
+    # dead reckoning from the last pose before the loss stays behind it by 4 cm a frame
+    odom = [poses[min(i, 9)][1] for i in range(len(poses))]
+    seen = _blinded(loc, scene, poses, range(5, 9), odom)
+    assert seen[9][0] == "tracking"  # bridged
+    rejected = [i for i in range(10, len(seen)) if seen[i][0] != "tracking"]
+    assert rejected and rejected[0] <= 16  # 0.15 m floor: 4-5 frames of 4 cm
+    assert all(not (s[0] == "tracking" and s[2] > 0.3) for s in seen)
+    assert seen[-1][0] == "tracking"  # a whole-map search placed it again: the dead reckoning bounds nothing after it

@@ -7,7 +7,8 @@ import pytest
 
 from fflogo_core.config import RegistrationConfig
 from fflogo_core.geometry import finite_points, registration_errors, transform_points, xyz_rpy_to_matrix
-from fflogo_core.localization.alignment import FramePoints, frame_points, icp_point_to_plane, icp_point_to_plane_batch
+from fflogo_core.localization.alignment import (FramePoints, frame_points, icp_point_to_plane, icp_point_to_plane_batch,
+                                                score)
 from fflogo_core.localization.config import LocalizerConfig
 from fflogo_core.localization.globalloc import GlobalLocalizer, thinned
 from fflogo_core.localization.logo_tracking import logo_track
@@ -92,3 +93,26 @@ def test_polishing_hypotheses_together_equals_each_alone() -> None:
     assert registration_errors(together[0].pose, T_true)[1] < 0.5 * registration_errors(seeds[0], T_true)[1]
     assert together[2].fitness == 0.0
     assert len(thinned(frame, 300).points) == 300 and thinned(frame, 0) is frame
+
+
+def test_a_searchs_fine_polish_runs_on_search_fine_points_and_scores_the_whole_frame(monkeypatch) -> None:
+    lmap, frame, T_true = _setup()
+    cfg = LocalizerConfig(polish_coarse_points=300, search_fine_points=600, global_max_free_space=None)
+    gl = GlobalLocalizer(lmap, cfg, lambda *a: np.eye(4))
+    sizes: list[int] = []
+    batch = icp_point_to_plane_batch
+
+    def recording(lmap_, patches, *args):
+        sizes.append(len(patches[0].points))
+        return batch(lmap_, patches, *args)
+
+    monkeypatch.setattr("fflogo_core.localization.globalloc.icp_point_to_plane_batch", recording)
+    start = T_true @ xyz_rpy_to_matrix((0.3, -0.2, 0.0), (0.0, 0.0, np.radians(8.0)))
+    best, top, _ = gl.search(frame.points, frame, start, None, 1.0)
+    assert sizes[:2] == [300, 600]  # wide stage, fine stage: both thinned
+    assert top is not None and registration_errors(top.pose, T_true)[1] < 0.05
+    assert top.fitness == score(lmap, frame, top.pose, cfg.eval_distance).fitness  # scored on every frame point
+    assert len(frame.points) > 600
+    sizes.clear()
+    gl.polish_all(frame, [start])  # the fallback's and the jump check's polish: the whole frame
+    assert sizes == [300, len(frame.points)]

@@ -7,7 +7,7 @@ frame, so that verdicts and times compare frame for frame; a summary per setting
 the code, run it on each (a `git worktree` and `PYTHONPATH`).
 
     python tools/global_search_cost.py out/drives/vga_kidnap/demo out/drives/vga_rooms/demo bags/demo/demo \
-        [--set polish_fine_points=1000]
+        [--set search_fine_points=1000]
 """
 from __future__ import annotations
 

@@ -100,9 +100,10 @@ class LocalizerConfig:
     # The polish's first (wide) stage runs on at most this many frame points, evenly thinned (the second on all): the
     # polish of a global search's 12 hypotheses was 93 % of its time, most of it in nearest-neighbour queries; 0 = all
     polish_coarse_points: int = 500
-    # The second (fine) stage on at most this many frame points, evenly thinned; the score is on the whole frame either
-    # way. 0 = all.
-    polish_fine_points: int = 0
+    # A search's (whole map, near an initial pose, reacquire) fine polish stage on at most this many frame points,
+    # evenly thinned; the score is on the whole frame either way, and the fallback and the jump check polish on the
+    # whole frame. 0 = all.
+    search_fine_points: int = 0
     # Tukey robust kernel scale (m): stereo outliers (mismatches, edges) beyond ~3 sigma get zero weight.
     icp_kernel_scale: float = 0.1
 
@@ -186,12 +187,16 @@ class LocalizerConfig:
     # odometry frame) from the last accepted pose, each lost frame is tracked from the odometry's prediction first
     # (refine, fallback, jump check), gated with the base jump limits plus odometry_bridge_error per metre (and per
     # degree) the odometry moved; the whole-map search runs only when that fails. Odometry drifts 2-5 % (the
-    # simulated drives' model), so 5 m keeps its prediction within ~0.25 m. 0 (default): off, lost frames search the
-    # whole map. Measured with 5 m on the matcher warehouse drive with odometry: 195 of 200 frames accepted instead of
-    # 157, but 2 of them 0.33 m off (tracking along a degenerate aisle after the bridge; BENCHMARKS.md, "Lost, with
-    # wheel odometry"), so it is not the default.
-    odometry_bridge_max_distance: float = 0.0
+    # simulated drives' model), so 5 m keeps its prediction within ~0.25 m. On the matcher warehouse drive with
+    # odometry, lockstep: 189 of 200 frames accepted instead of 157, none more than 0.3 m off (BENCHMARKS.md, "Lost,
+    # with wheel odometry"). 0: off, lost frames search the whole map. Without odometry it changes nothing.
+    odometry_bridge_max_distance: float = 5.0
     odometry_bridge_error: float = 0.05
+    # Once the odometry bridged a loss, every accepted pose (until a whole-map search places the robot, or the odometry
+    # moves beyond odometry_bridge_max_distance) must lie within this (m) + odometry_bridge_error per metre moved of
+    # the odometry's dead reckoning from the last pose before the loss: tracking that slides along a degenerate aisle
+    # drifts away from it.
+    odometry_bridge_floor: float = 0.15
 
     # --- global localization --------------------------------------------------------------------------------------
     # Hypotheses: 'planar' (default) = gravity-aligned correlative search (wheeled-robot prior: roll = pitch = 0,

@@ -100,15 +100,15 @@ class GlobalLocalizer:
         """Coarse-to-fine point-to-plane ICP of a hypothesis (4x, then 1x icp_max_distance), scored on the map."""
         return self.polish_all(frame, [T0])[0]
 
-    def polish_all(self, frame: FramePoints, seeds: list[np.ndarray]) -> list[Alignment]:
+    def polish_all(self, frame: FramePoints, seeds: list[np.ndarray], fine_points: int = 0) -> list[Alignment]:
         """polish of every seed, their ICPs side by side (one KD-tree query per iteration for all; the wide stage on
-        polish_coarse_points of the frame, the fine one on polish_fine_points), each scored on the whole frame."""
+        polish_coarse_points of the frame, the fine one on fine_points, 0 = all), each scored on the whole frame."""
         if not seeds:
             return []
         c = self.cfg
         T = np.asarray(seeds, dtype=np.float64)
         stages = ((thinned(frame, c.polish_coarse_points), 4.0 * c.icp_max_distance, 4.0 * c.icp_kernel_scale),
-                  (thinned(frame, c.polish_fine_points), c.icp_max_distance, c.icp_kernel_scale))
+                  (thinned(frame, fine_points), c.icp_max_distance, c.icp_kernel_scale))
         for points, dist, kernel in stages:
             T = np.asarray(icp_point_to_plane_batch(self.map, [points] * len(T), T, dist, c.polish_icp_iterations, kernel,
                                                     c.icp_min_step))
@@ -124,13 +124,14 @@ class GlobalLocalizer:
     def search(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
                ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, Alignment | None, str]:
         """localize, with the highest-fitness hypothesis that passed the gate even when ambiguous: (accepted, top, account)."""
-        hyps = self.hypotheses(fine_points, frame, initial_pose, ff_frame, radius)
+        hyps = self.hypotheses(fine_points, frame, initial_pose, ff_frame, radius, self.cfg.search_fine_points)
         best, top, why = self._best(hyps, fine_points)
         return best, top, f"{len(hyps)} hypotheses: {why}"
 
     def hypotheses(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
-                   ff_frame: Described | None = None, radius: float | None = None) -> list[Alignment]:
-        """Every polished hypothesis of the search (near initial_pose within radius when given), ungated."""
+                   ff_frame: Described | None = None, radius: float | None = None, polish_points: int = 0) -> list[Alignment]:
+        """Every polished hypothesis of the search (near initial_pose within radius when given), ungated; the fine
+        polish on polish_points of the frame (0 = all)."""
         c = self.cfg
         radius = c.global_initial_pose_radius if radius is None else radius
         seeds: list[np.ndarray] = [] if initial_pose is None else [initial_pose]
@@ -140,7 +141,7 @@ class GlobalLocalizer:
             seeds += [T for _, T in self.planar().search(coarse.points, coarse.weights, center, radius)]
         elif ff_frame is not None:
             seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
-        hyps = self.polish_all(frame, seeds)
+        hyps = self.polish_all(frame, seeds, polish_points)
         return hyps + self._ff_logo(fine_points, frame, hyps, initial_pose)
 
     def free_space_view(self, fine_points: np.ndarray) -> FreeSpaceView | None:

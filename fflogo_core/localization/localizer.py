@@ -8,9 +8,10 @@ in-place spins; or the planar search, or the full pipeline on the crop), gated w
 moved beyond the base tracking limits is flagged as ambiguous if the search within jump_check_radius finds a distinct
 pose that fits better; a frame tracking cannot place after a gap re-searches around the prediction; after
 `max_consecutive_rejections` rejections in a row the localizer declares itself lost and runs global localization on
-that same frame; optionally, with wheel odometry, a lost frame is first tracked from the odometry's prediction
-(within `odometry_bridge_max_distance` of odometry motion since the last pose, jump limits grown by
-`odometry_bridge_error`), and searched for only when that fails. A pose of a whole-map search is accepted only once the searches of `global_confirm_frames`
+that same frame; with wheel odometry, a lost frame is first tracked from the odometry's prediction (within
+`odometry_bridge_max_distance` of odometry motion since the last pose, jump limits grown by `odometry_bridge_error`),
+and searched for only when that fails; after such a bridge every pose must agree with the odometry's dead reckoning
+from the last pose before the loss (`odometry_bridge_floor`) until a whole-map search places the robot. A pose of a whole-map search is accepted only once the searches of `global_confirm_frames`
 frames in a row agree on it (one failed search between them tolerated; frames in between, given to `catch_up`, are
 tracked from it). A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
@@ -27,7 +28,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..geometry import to_o3d, transform_points
+from ..geometry import invert, to_o3d, transform_points
 from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
 from .backend import RegisterFn, default_register_fn
 from .config import LocalizerConfig
@@ -155,6 +156,7 @@ class Localizer:
         self._velocity_prediction: np.ndarray | None = None  # constant velocity's, when odometry made the prediction
         self._pending: Pending | None = None  # the global pose waiting for the next searches to agree
         self._confirmed: list[Estimate] = []  # earlier frames' poses of the global pose the last frame confirmed
+        self._anchor: tuple[np.ndarray, np.ndarray] | None = None  # (pose, T_odom_base) before a loss the odometry bridged
 
     # --- external commands ---------------------------------------------------------------------------------------
     def set_initial_pose(self, T_map_base: np.ndarray) -> None:
@@ -165,6 +167,7 @@ class Localizer:
         with self._lock:
             self._initial_pose = T.copy()
             self._lost = True
+            self._anchor = None
             self._pending = None
             self._confirmed = []
             self.motion.reset()
@@ -175,6 +178,7 @@ class Localizer:
             self._initial_pose = None
             self._lost = True
             self._rejections = 0
+            self._anchor = None
             self._pending = None
             self._confirmed = []
             self.motion.reset()
@@ -243,6 +247,8 @@ class Localizer:
                         # tracking would reject it too (in a fast turn the catch-up ICP slid 0.14 -> 0.57 m off over
                         # three frames at fitness 0.58 -> 0.53, against 0.92 before, each past the gate)
                         break
+                if self._anchor is not None and self._off_dead_reckoning(al.pose, self._anchor):
+                    break
                 est = self._accept(al, stamp, "tracking", len(frame.points), {**timings, "catch_up": time.perf_counter() - t0})
                 est.latency = time.perf_counter() - t0
                 out.append(est)
@@ -263,10 +269,14 @@ class Localizer:
         if n_track < c.min_frame_points:
             return self._reject(stamp, prediction, "global" if prediction is None else "tracking",
                                 f"weak overlap: {n_track} frame points < {c.min_frame_points}", n_track, timings)
-        if self._lost and prediction is not None and (limits := self._bridge_limits()) is not None:
+        # a lost frame with odometry: tracked from its prediction first, unless a whole-map search already found a
+        # pose elsewhere that waits for confirmation (a kidnap: the odometry went on from the old place)
+        if self._lost and prediction is not None and self._pending is None and (limits := self._bridge_limits()) is not None:
+            anchor = self._anchor or (self.motion.pose.copy(), self.motion.odom.copy())
             al, mode, reason = self._track(sensor, frame, prediction, stamp, timings, limits)
-            if al is not None:
+            if al is not None and not self._off_dead_reckoning(al.pose, anchor):
                 log.info("lost, and the odometry's prediction tracked again (%s)", mode)
+                self._anchor = anchor
                 self._lost = False
                 self._confirmed = []
                 return self._accept(al, stamp, mode, n_track, timings)
@@ -276,6 +286,8 @@ class Localizer:
         if al is None and self._last_stamp is not None and stamp - self._last_stamp > c.reacquire_gap:
             al, why = self._reacquire(sensor, frame, prediction, stamp - self._last_stamp, timings)
             mode, reason = ("global", "") if al is not None else (mode, f"{reason}; {why}")
+        if al is not None and self._anchor is not None and (why := self._off_dead_reckoning(al.pose, self._anchor)):
+            al, reason = None, why
         if al is not None:
             if mode != "tracking" and not gate(self._thresholds(*self._jump_limits(stamp)), 1.0, 0.0, al.pose, prediction).accepted:
                 self.motion.reset()  # a spin or jump the model missed: a velocity from it would overshoot the next frame
@@ -334,6 +346,27 @@ class Localizer:
         if dt > c.odometry_bridge_max_distance:
             return None
         return c.max_jump_translation + c.odometry_bridge_error * dt, c.max_jump_rotation_deg + c.odometry_bridge_error * dr
+
+    def _off_dead_reckoning(self, pose: np.ndarray, anchor: tuple[np.ndarray, np.ndarray]) -> str:
+        """Why pose disagrees with the odometry's dead reckoning from anchor (the last pose before a loss it bridged:
+        farther than odometry_bridge_floor + odometry_bridge_error per metre moved since, or than the base rotation
+        limit + odometry_bridge_error per degree); '' when it agrees, or when this frame has no odometry. Beyond
+        odometry_bridge_max_distance from the anchor the odometry vouches for nothing: the anchor is dropped."""
+        c = self.cfg
+        if self._odom is None:
+            return ""
+        a_pose, a_odom = anchor
+        travel, turn = pose_jump(a_odom, self._odom)
+        if travel > c.odometry_bridge_max_distance:
+            self._anchor = None
+            return ""
+        off_t, off_r = pose_jump(a_pose @ invert(a_odom) @ self._odom, pose)
+        bound_t = c.odometry_bridge_floor + c.odometry_bridge_error * travel
+        bound_r = c.max_jump_rotation_deg + c.odometry_bridge_error * turn
+        if off_t <= bound_t and off_r <= bound_r:
+            return ""
+        log.info("pose %.2f m / %.1f deg off the odometry since the bridged loss (> %.2f m / %.1f deg)", off_t, off_r, bound_t, bound_r)
+        return f"odometry: {off_t:.2f} m / {off_r:.1f} deg off its dead reckoning since the loss (> {bound_t:.2f} m)"
 
     def _track(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, stamp: float,
                timings: dict[str, float], limits: tuple[float, float] | None = None) -> tuple[Alignment | None, Mode, str]:
@@ -519,6 +552,7 @@ class Localizer:
         self._confirmed = [] if self._pending is None else self._pending.track[:-1]
         self._initial_pose = None
         self._pending = None
+        self._anchor = None  # an independent whole-map pose: the odometry's dead reckoning no longer bounds the track
         self._lost = False
         self._recent_fitness.clear()  # a new baseline for the consistency checks
         if prediction is None or not gate(self._thresholds(c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg),
