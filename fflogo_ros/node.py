@@ -215,14 +215,14 @@ class LocalizerRuntime:
         if s["input_qos.reliability"] == "auto":
             self._io.append(self.create_timer(1.0, self._update_input_subscription))
         self._io.append(self.create_subscription(PoseWithCovarianceStamped, s["topics.initialpose"], self._on_initialpose, 10))
-        self._odometry_subs: dict[str, Any] = {}
+        # 'auto': both subscribed; the first source that delivers is used and the other's messages are ignored
+        # (_add_odometry). Its subscription stays: destroying one while the executor spins can kill the executor's
+        # thread (rclpy's InvalidHandle from the destroyed subscription's event handlers, ros2/rclpy#1284; it did so
+        # once in a test run here)
         if s["odometry.source"] in ("topic", "auto"):
-            self._odometry_subs["topic"] = self.create_subscription(Odometry, s["topics.odom"], self._on_odometry, 100)
+            self._io.append(self.create_subscription(Odometry, s["topics.odom"], self._on_odometry, 100))
         if s["odometry.source"] in ("tf", "auto") and tf_out.available():
-            self._odometry_subs["tf"] = self.create_subscription(tf_out.TFMessage, s["topics.tf"], self._on_tf, tf_out.TF_QOS)
-        self._io.extend(self._odometry_subs.values())
-        if s["odometry.source"] == "auto":
-            self._io.append(self.create_timer(1.0, self._settle_odometry))
+            self._io.append(self.create_subscription(tf_out.TFMessage, s["topics.tf"], self._on_tf, tf_out.TF_QOS))
         # a deep request queue: a burst of callers (50 at once) all get their answer
         self._io.append(self.create_service(Trigger, s["services.relocalize"], self._on_relocalize,
                                             qos_profile=QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)))
@@ -319,13 +319,6 @@ class LocalizerRuntime:
             self.get_logger().warn(f"odometry sample dropped: {exc}", throttle_duration_sec=5.0)
         if not ok:
             self.stats.odometry_rejected += 1
-
-    def _settle_odometry(self) -> None:
-        """'auto': once a source delivered, drop the other subscription (50 Hz of /tf parsed for nothing)."""
-        for name in [n for n in self._odometry_subs if self._odom_source not in (None, n)]:
-            sub = self._odometry_subs.pop(name)
-            self._io.remove(sub)
-            self.destroy_subscription(sub)
 
     def _on_odometry(self, msg: Odometry) -> None:
         """nav_msgs/Odometry: T_odom_base at its stamp."""

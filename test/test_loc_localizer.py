@@ -493,7 +493,8 @@ def _blinded(loc: Localizer, scene: SyntheticScene, poses: list[tuple[float, np.
 
 
 @pytest.mark.parametrize("bridge", [5.0, 0.0])
-def test_lost_with_odometry_tracks_again_from_its_prediction(localizer_factory, scene: SyntheticScene, bridge: float) -> None:
+def test_lost_with_odometry_tracks_again_from_its_prediction(localizer_factory, scene: SyntheticScene,
+                                                            bridge: float) -> None:
     loc = localizer_factory(odometry_bridge_max_distance=bridge)
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 16, 0.0)
     drift = xyz_rpy_to_matrix((0.004, 0.0, 0.0), (0.0, 0.0, 0.0))  # the odometry reads 10 % too far

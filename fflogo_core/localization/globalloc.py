@@ -129,7 +129,8 @@ class GlobalLocalizer:
         return best, top, f"{len(hyps)} hypotheses: {why}"
 
     def hypotheses(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
-                   ff_frame: Described | None = None, radius: float | None = None, polish_points: int = 0) -> list[Alignment]:
+                   ff_frame: Described | None = None, radius: float | None = None,
+                   polish_points: int = 0) -> list[Alignment]:
         """Every polished hypothesis of the search (near initial_pose within radius when given), ungated; the fine
         polish on polish_points of the frame (0 = all)."""
         c = self.cfg

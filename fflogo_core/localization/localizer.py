@@ -11,8 +11,8 @@ pose that fits better; a frame tracking cannot place after a gap re-searches aro
 that same frame; with wheel odometry, a lost frame is first tracked from the odometry's prediction (within
 `odometry_bridge_max_distance` of odometry motion since the last pose, jump limits grown by `odometry_bridge_error`),
 and searched for only when that fails; after such a bridge every pose must agree with the odometry's dead reckoning
-from the last pose before the loss (`odometry_bridge_floor`) until a whole-map search places the robot. A pose of a whole-map search is accepted only once the searches of `global_confirm_frames`
-frames in a row agree on it (one failed search between them tolerated; frames in between, given to `catch_up`, are
+from the last pose before the loss (`odometry_bridge_floor`) until a whole-map search places the robot. A pose of a
+whole-map search is accepted only once the searches of `global_confirm_frames` frames in a row agree on it (one failed search between them tolerated; frames in between, given to `catch_up`, are
 tracked from it). A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
 """
@@ -156,7 +156,7 @@ class Localizer:
         self._velocity_prediction: np.ndarray | None = None  # constant velocity's, when odometry made the prediction
         self._pending: Pending | None = None  # the global pose waiting for the next searches to agree
         self._confirmed: list[Estimate] = []  # earlier frames' poses of the global pose the last frame confirmed
-        self._anchor: tuple[np.ndarray, np.ndarray] | None = None  # (pose, T_odom_base) before a loss the odometry bridged
+        self._anchor: tuple[np.ndarray, np.ndarray] | None = None  # (pose, T_odom_base) before a bridged loss
 
     # --- external commands ---------------------------------------------------------------------------------------
     def set_initial_pose(self, T_map_base: np.ndarray) -> None:
@@ -271,7 +271,8 @@ class Localizer:
                                 f"weak overlap: {n_track} frame points < {c.min_frame_points}", n_track, timings)
         # a lost frame with odometry: tracked from its prediction first, unless a whole-map search already found a
         # pose elsewhere that waits for confirmation (a kidnap: the odometry went on from the old place)
-        if self._lost and prediction is not None and self._pending is None and (limits := self._bridge_limits()) is not None:
+        limits = self._bridge_limits() if self._lost and prediction is not None and self._pending is None else None
+        if limits is not None:
             anchor = self._anchor or (self.motion.pose.copy(), self.motion.odom.copy())
             al, mode, reason = self._track(sensor, frame, prediction, stamp, timings, limits)
             if al is not None and not self._off_dead_reckoning(al.pose, anchor):
@@ -345,7 +346,8 @@ class Localizer:
         dt, dr = pose_jump(self.motion.odom, self._odom)
         if dt > c.odometry_bridge_max_distance:
             return None
-        return c.max_jump_translation + c.odometry_bridge_error * dt, c.max_jump_rotation_deg + c.odometry_bridge_error * dr
+        e = c.odometry_bridge_error
+        return c.max_jump_translation + e * dt, c.max_jump_rotation_deg + e * dr
 
     def _off_dead_reckoning(self, pose: np.ndarray, anchor: tuple[np.ndarray, np.ndarray]) -> str:
         """Why pose disagrees with the odometry's dead reckoning from anchor (the last pose before a loss it bridged:
@@ -365,7 +367,8 @@ class Localizer:
         bound_r = c.max_jump_rotation_deg + c.odometry_bridge_error * turn
         if off_t <= bound_t and off_r <= bound_r:
             return ""
-        log.info("pose %.2f m / %.1f deg off the odometry since the bridged loss (> %.2f m / %.1f deg)", off_t, off_r, bound_t, bound_r)
+        log.info("pose %.2f m / %.1f deg off the odometry since the bridged loss (> %.2f m / %.1f deg)",
+                 off_t, off_r, bound_t, bound_r)
         return f"odometry: {off_t:.2f} m / {off_r:.1f} deg off its dead reckoning since the loss (> {bound_t:.2f} m)"
 
     def _track(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, stamp: float,
@@ -379,7 +382,8 @@ class Localizer:
         al = score(self.map, frame, T, c.eval_distance)
         timings["refine"] = time.perf_counter() - t
         bound = limits  # given: they bound the fallback too (the odometry's prediction, _bridge_limits)
-        verdict = gate(self._thresholds(*(limits or self._jump_limits(stamp))), al.fitness, al.inlier_rmse, T, prediction, al.covariance)
+        verdict = gate(self._thresholds(*(limits or self._jump_limits(stamp))), al.fitness, al.inlier_rmse, T, prediction,
+                       al.covariance)
         usual = self._usual_fitness()
         if verdict.accepted and al.fitness >= c.fitness_consistency * usual:
             return self._checked(sensor, frame, prediction, al, "tracking", timings)
@@ -394,7 +398,8 @@ class Localizer:
             if fb is None:
                 reasons.append("fallback: no hypothesis")
             else:
-                v2 = gate(self._thresholds(*(bound or (c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg))),
+                fb_limits = bound or (c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg)
+                v2 = gate(self._thresholds(*fb_limits),
                           fb.fitness, fb.inlier_rmse, fb.pose, prediction, fb.covariance)
                 if v2.accepted:
                     candidates.append((fb, "fallback"))
