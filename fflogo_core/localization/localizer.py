@@ -12,8 +12,8 @@ that same frame; with wheel odometry, a lost frame is first tracked from the odo
 `odometry_bridge_max_distance` of odometry motion since the last pose, jump limits grown by `odometry_bridge_error`),
 and searched for only when that fails; after such a bridge every pose must agree with the odometry's dead reckoning
 from the last pose before the loss (`odometry_bridge_floor`) until a whole-map search places the robot. A pose of a
-whole-map search is accepted only once the searches of `global_confirm_frames` frames in a row agree on it (one failed search between them tolerated; frames in between, given to `catch_up`, are
-tracked from it). A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
+whole-map search is accepted only once the searches of `global_confirm_frames` frames in a row agree on it (one
+failed search between them tolerated; frames in between, given to `catch_up`, are tracked from it). A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
 """
 from __future__ import annotations
@@ -247,7 +247,7 @@ class Localizer:
                         # tracking would reject it too (in a fast turn the catch-up ICP slid 0.14 -> 0.57 m off over
                         # three frames at fitness 0.58 -> 0.53, against 0.92 before, each past the gate)
                         break
-                if self._anchor is not None and self._off_dead_reckoning(al.pose, self._anchor):
+                if (anchor := self._live_anchor()) is not None and self._off_dead_reckoning(al.pose, anchor):
                     break
                 est = self._accept(al, stamp, "tracking", len(frame.points), {**timings, "catch_up": time.perf_counter() - t0})
                 est.latency = time.perf_counter() - t0
@@ -273,7 +273,7 @@ class Localizer:
         # pose elsewhere that waits for confirmation (a kidnap: the odometry went on from the old place)
         limits = self._bridge_limits() if self._lost and prediction is not None and self._pending is None else None
         if limits is not None:
-            anchor = self._anchor or (self.motion.pose.copy(), self.motion.odom.copy())
+            anchor = self._live_anchor() or (self.motion.pose.copy(), self.motion.odom.copy())
             al, mode, reason = self._track(sensor, frame, prediction, stamp, timings, limits)
             if al is not None and not self._off_dead_reckoning(al.pose, anchor):
                 log.info("lost, and the odometry's prediction tracked again (%s)", mode)
@@ -287,7 +287,8 @@ class Localizer:
         if al is None and self._last_stamp is not None and stamp - self._last_stamp > c.reacquire_gap:
             al, why = self._reacquire(sensor, frame, prediction, stamp - self._last_stamp, timings)
             mode, reason = ("global", "") if al is not None else (mode, f"{reason}; {why}")
-        if al is not None and self._anchor is not None and (why := self._off_dead_reckoning(al.pose, self._anchor)):
+        anchor = self._live_anchor() if al is not None else None
+        if anchor is not None and (why := self._off_dead_reckoning(al.pose, anchor)):
             al, reason = None, why
         if al is not None:
             if mode != "tracking" and not gate(self._thresholds(*self._jump_limits(stamp)), 1.0, 0.0, al.pose, prediction).accepted:
@@ -349,19 +350,24 @@ class Localizer:
         e = c.odometry_bridge_error
         return c.max_jump_translation + e * dt, c.max_jump_rotation_deg + e * dr
 
+    def _live_anchor(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The anchor of a bridged loss while this frame's odometry is within odometry_bridge_max_distance of it; beyond
+        that the odometry vouches for nothing and the anchor is dropped. None without an anchor or odometry."""
+        if self._anchor is None or self._odom is None:
+            return None
+        if pose_jump(self._anchor[1], self._odom)[0] > self.cfg.odometry_bridge_max_distance:
+            self._anchor = None
+        return self._anchor
+
     def _off_dead_reckoning(self, pose: np.ndarray, anchor: tuple[np.ndarray, np.ndarray]) -> str:
-        """Why pose disagrees with the odometry's dead reckoning from anchor (the last pose before a loss it bridged:
-        farther than odometry_bridge_floor + odometry_bridge_error per metre moved since, or than the base rotation
-        limit + odometry_bridge_error per degree); '' when it agrees, or when this frame has no odometry. Beyond
-        odometry_bridge_max_distance from the anchor the odometry vouches for nothing: the anchor is dropped."""
+        """Why pose disagrees with the odometry's dead reckoning from anchor (the last pose before a loss it bridged,
+        and T_odom_base there): farther than odometry_bridge_floor + odometry_bridge_error per metre moved since, or
+        than the base rotation limit + odometry_bridge_error per degree; '' when it agrees (or without odometry)."""
         c = self.cfg
         if self._odom is None:
             return ""
         a_pose, a_odom = anchor
         travel, turn = pose_jump(a_odom, self._odom)
-        if travel > c.odometry_bridge_max_distance:
-            self._anchor = None
-            return ""
         off_t, off_r = pose_jump(a_pose @ invert(a_odom) @ self._odom, pose)
         bound_t = c.odometry_bridge_floor + c.odometry_bridge_error * travel
         bound_r = c.max_jump_rotation_deg + c.odometry_bridge_error * turn
@@ -381,7 +387,6 @@ class Localizer:
         T = self._refine(frame, prediction, timings)
         al = score(self.map, frame, T, c.eval_distance)
         timings["refine"] = time.perf_counter() - t
-        bound = limits  # given: they bound the fallback too (the odometry's prediction, _bridge_limits)
         verdict = gate(self._thresholds(*(limits or self._jump_limits(stamp))), al.fitness, al.inlier_rmse, T, prediction,
                        al.covariance)
         usual = self._usual_fitness()
@@ -398,7 +403,7 @@ class Localizer:
             if fb is None:
                 reasons.append("fallback: no hypothesis")
             else:
-                fb_limits = bound or (c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg)
+                fb_limits = limits or (c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg)
                 v2 = gate(self._thresholds(*fb_limits),
                           fb.fitness, fb.inlier_rmse, fb.pose, prediction, fb.covariance)
                 if v2.accepted:
