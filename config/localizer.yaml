@@ -22,6 +22,7 @@ fflogo_localizer:
     worker_queue_depth: 2  # clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest
     catch_up_frames: 30  # dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up
     catch_up_tracking_frames: 6  # while tracking, the frames dropped while the last frame was registered (the newest this many of them) are tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: they stay unposed. 6 covers a 0.3-0.4 s fallback at 10-15 Hz (3 left 52-72 % posed on a warehouse drive, 6 70.5-85.5 %)
+    confirm_next_dropped: true  # a whole-map search's pose that waits for confirmation is confirmed by searching the oldest frame dropped during that search, at once, before the track through the rest (a kidnap's pose is published about one search sooner); false: tracked through the dropped frames and confirmed by the newest frame's search
     map_descriptor_cache: true  # cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the descriptor settings change); false computes them at every start
     odom_frame: "odom"  # odometry frame: the parent of base_frame in the robot's odometry (TF / nav_msgs/Odometry)
     publish_tf: true  # publish map_frame -> odom_frame on topics.tf when odometry is there (so map -> odom -> base_link), else map_frame -> base_frame (odometry.source 'none', or 'auto' before any odometry arrived)
@@ -91,7 +92,7 @@ fflogo_localizer:
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)
       polish_icp_iterations: 20  # ICP iterations per stage of the coarse-to-fine polish of global, fallback and check hypotheses
       polish_coarse_points: 500  # LocalizerConfig.polish_coarse_points (see its comment in fflogo_core)
-      search_fine_points: 0  # LocalizerConfig.search_fine_points (see its comment in fflogo_core)
+      search_fine_points: 1000  # LocalizerConfig.search_fine_points (see its comment in fflogo_core)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate
       min_fitness: 0.45  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
@@ -133,6 +134,7 @@ fflogo_localizer:
       global_max_free_space: 0.005  # LocalizerConfig.global_max_free_space (see its comment in fflogo_core)
       global_confirm_frames: 2  # a whole-map global pose is accepted once the searches of this many frames in a row agree (1 = off)
       global_confirm_max_misses: 1  # failed searches tolerated in a row between two that agree on the global pose
+      pending_track_max_failures: 3  # LocalizerConfig.pending_track_max_failures (see its comment in fflogo_core)
       global_crop_radius: 10.0  # global localization: radius (m) of each candidate map crop
       global_grid_stride: 6.0  # global localization: grid stride (m) of candidate crops
       global_min_crop_points: 500  # global localization: skip candidate crops with fewer map points

@@ -39,6 +39,7 @@ class FrameStats:
     malformed: int = 0
     localized: int = 0
     caught_up: int = 0  # dropped frames tracked after a global search (also in dropped)
+    confirm_searches: int = 0  # dropped frames searched at once to confirm a global pose (also in dropped)
     confirmed: int = 0  # frames published late, once a later frame's search confirmed their global pose
     malformed_by_category: Counter = field(default_factory=Counter)
     status: str = INITIALIZING
@@ -99,6 +100,13 @@ class FrameStats:
             self.fitness, self.alignment_ms, self.last_stamp = fitness, latency_s * 1e3, stamp
             self.last_outcome = "caught_up"
 
+    def on_confirm_search(self, accepted: bool) -> None:
+        """A frame dropped during a global search was searched at once to confirm its pose (it stays counted as
+        dropped; when accepted it counts as localized)."""
+        with self._lock:
+            self.confirm_searches += 1
+            self.localized += int(accepted)
+
     def on_confirmed(self, count: int) -> None:
         """count earlier frames were published late: a later search confirmed the global pose they were placed from
         (they stay counted as rejected or dropped)."""
@@ -137,6 +145,7 @@ class FrameStats:
                 "frames_dropped": self.dropped, "frames_rejected": self.rejected,
                 "frames_malformed": self.malformed, "frames_localized": self.localized,
                 "frames_caught_up": self.caught_up, "frames_confirmed": self.confirmed,
+                "frames_confirm_searched": self.confirm_searches,
                 "malformed_categories": ",".join(f"{k}={v}" for k, v in sorted(self.malformed_by_category.items())),
                 "last_stamp": f"{self.last_stamp.sec}.{self.last_stamp.nanosec:09d}",
                 "last_outcome": self.last_outcome,

@@ -446,18 +446,31 @@ class LocalizerRuntime:
             except Exception as exc:  # noqa: BLE001 - only the catch-up is lost; this frame is still handled
                 self.get_logger().error(f"catch-up failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                                         throttle_duration_sec=5.0)
+        self._localize(msg, points, stamp)
+
+    def _localize(self, msg: PointCloud2, points: np.ndarray, stamp: float, confirming_search: bool = False) -> None:
+        """Localize one parsed cloud, publish, and go on through the frames dropped meanwhile."""
+        s = self.settings
         self._last_frame_stamp = stamp
         odom = self._odometry_at(stamp, wait=True)
         est = self.localizer.process(points, stamp, odom)
         self._last_accepted = est.accepted
-        self.stats.on_estimate(est.status, est.accepted, est.reason, est.mode, est.fitness, est.latency,
-                               msg.header.stamp, odometry=odom is not None)
+        if confirming_search:
+            self.stats.on_confirm_search(est.accepted)
+        else:
+            self.stats.on_estimate(est.status, est.accepted, est.reason, est.mode, est.fitness, est.latency,
+                                   msg.header.stamp, odometry=odom is not None)
         self._publish_confirmed(msg.header.stamp if self.localizer.confirming else None)
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
             self._publish_pose(est, msg.header.stamp)
         if est.mode == "global" and (est.accepted or self.localizer.confirming):
-            try:  # an unconfirmed global pose is tracked through the dropped frames, for the next search to agree with
-                self._catch_up(stamp)
+            try:
+                nxt = None if confirming_search or not self.localizer.confirming or not s["confirm_next_dropped"] \
+                    else self._oldest_dropped(stamp)
+                if nxt is not None:  # the next frame's search confirms it now, before the track through the rest
+                    self._localize(*nxt, confirming_search=True)
+                else:  # an unconfirmed global pose is tracked through the dropped frames, for the next search
+                    self._catch_up(stamp)
             except Exception as exc:  # noqa: BLE001 - the frame itself was handled and counted; only the catch-up is lost
                 self.get_logger().error(f"catch-up failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                                         throttle_duration_sec=5.0)
@@ -477,6 +490,22 @@ class LocalizerRuntime:
             while time.monotonic() < deadline and (self.odometry.newest_stamp or 0.0) < stamp:
                 time.sleep(0.002)
         return self.odometry.at(stamp)
+
+    def _oldest_dropped(self, after: float) -> tuple[PointCloud2, np.ndarray, float] | None:
+        """Take the oldest usable dropped frame newer than `after` out of the backlog: (message, points, stamp)."""
+        while True:
+            with self._backlog_lock:
+                newer = [m for m in self._backlog if stamp_to_sec(m.header.stamp) > after]
+                if not newer:
+                    return None
+                m = min(newer, key=lambda x: stamp_to_sec(x.header.stamp))
+                self._backlog.remove(m)
+            try:  # the checks of a frame the worker takes (a clock reset or a bad cloud is skipped, already counted)
+                if self._stamp_verdict(m.header.stamp, after) != CLOCK_RESET:
+                    return m, self._sensor_points(m), stamp_to_sec(m.header.stamp)
+            except MalformedCloud:
+                pass
+            after = stamp_to_sec(m.header.stamp)
 
     def _catch_up(self, after: float, rounds: int = 5, before: float | None = None, limit: int | None = None) -> None:
         """Track through the dropped frames newer than `after` (and older than `before`, which stay in the backlog;
@@ -508,7 +537,7 @@ class LocalizerRuntime:
             if self.localizer.confirming:  # tracks the unconfirmed global pose; published once confirmed
                 self.localizer.catch_up(frames)
                 self._held.update((f[1], m.header.stamp) for f, m in zip(frames, msgs))
-                if not frames:
+                if not frames or not self.localizer.confirming:  # none left, or the pending pose did not track
                     return
                 after = frames[-1][1]  # and the frames dropped meanwhile: the next search compares with the newest
                 continue

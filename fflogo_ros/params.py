@@ -61,6 +61,10 @@ NODE_PARAMS: tuple[Param, ...] = (
           "tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: "
           "they stay unposed. 6 covers a 0.3-0.4 s fallback at 10-15 Hz (3 left 52-72 % posed on a warehouse drive, 6 "
           "70.5-85.5 %)"),
+    Param("confirm_next_dropped", True,
+          "a whole-map search's pose that waits for confirmation is confirmed by searching the oldest frame dropped "
+          "during that search, at once, before the track through the rest (a kidnap's pose is published about one "
+          "search sooner); false: tracked through the dropped frames and confirmed by the newest frame's search"),
     Param("map_descriptor_cache", True,
           "cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the "
           "descriptor settings change); false computes them at every start"),

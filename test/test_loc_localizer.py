@@ -342,6 +342,21 @@ def test_catch_up_tracks_an_unconfirmed_pose_for_the_next_search(localizer_facto
             assert late == []
 
 
+@pytest.mark.parametrize("max_failures", [3, 100])
+def test_a_pending_pose_that_does_not_track_is_dropped(localizer_factory, scene: SyntheticScene, max_failures: int) -> None:
+    """A search on frame 0, then frames seen from 2.5 m and 100 deg away (a look-alike's pending pose meets frames it
+    does not fit): after pending_track_max_failures of them in a row the pending pose is dropped, the rest untried."""
+    poses = _clear_start(1)
+    far = _segment(xyz_rpy_to_matrix((6.5, 3.0, 0.0), (0.0, 0.0, 2.75)), 6, 0.1)
+    rng = np.random.default_rng(33)
+    loc = localizer_factory(pending_track_max_failures=max_failures)
+    first = loc.process(scene.frame(poses[0][1], rng), poses[0][0])
+    assert not first.accepted and loc.confirming
+    loc.catch_up([(scene.frame(T, rng), stamp, None) for stamp, T in far])
+    assert loc.confirming == (max_failures > len(far))
+    assert loc.take_confirmed() == []
+
+
 @pytest.mark.parametrize("failed, accepted_on", [((1,), 2), ((1, 2), 4)])
 def test_one_failed_search_between_two_that_agree_is_tolerated(localizer_factory, scene: SyntheticScene,
                                                                 failed: tuple[int, ...], accepted_on: int) -> None:

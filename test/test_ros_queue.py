@@ -113,3 +113,66 @@ def test_tracking_catch_up_takes_only_the_newest_limit_frames() -> None:
     rt = _tracking_runtime((1, 2))
     rt._catch_up(0.5, rounds=1, before=5.0, limit=0)
     assert rt.localizer.seen == [] and rt.published == []
+
+
+class _SearchingLocalizer:
+    """Stands in for a lost Localizer: each process() is a whole-map search with a scripted verdict (True: it agrees
+    with the pending pose, which is then confirmed); the catch-up records the frames it is given."""
+
+    def __init__(self, verdicts: list[bool]) -> None:
+        self.verdicts, self.searched, self.tracked = list(verdicts), [], []
+        self.confirming, self._pending, self._late = False, [], []
+
+    def process(self, points, stamp: float, odom=None):
+        self.searched.append(stamp)
+        est = SimpleNamespace(stamp=stamp, pose=np.eye(4), accepted=False, status="lost", mode="global", reason="",
+                              fitness=0.9, latency=0.5)
+        if self.verdicts.pop(0) and self._pending:
+            est.accepted, self._late, self._pending, self.confirming = True, self._pending, [], False
+        else:
+            self._pending, self.confirming = [SimpleNamespace(stamp=stamp, pose=np.eye(4))], True
+        return est
+
+    def take_confirmed(self) -> list:
+        out, self._late = self._late, []
+        return out
+
+    def catch_up(self, frames: list) -> list:
+        self.tracked.append([stamp for _, stamp, _ in frames])
+        return [] if self.confirming else [SimpleNamespace(fitness=0.9, latency=0.01, stamp=s) for _, s, _ in frames]
+
+
+def _searching_runtime(verdicts: list[bool], next_dropped: bool = True):
+    """A runtime with frames 2-5 dropped while frame 1 was searched, publishing into a list."""
+    rt = _tracking_runtime((2, 3, 4, 5))
+    rt.settings = {"confirm_next_dropped": next_dropped, "publish_rejected": False, "catch_up_frames": 30}
+    rt.localizer = _SearchingLocalizer(verdicts)
+    rt.confirm_searches = 0
+    rt.stats = SimpleNamespace(on_estimate=lambda *a, **k: None, on_caught_up=lambda *a: None,
+                               on_confirmed=lambda n: None,
+                               on_confirm_search=lambda ok: setattr(rt, "confirm_searches", rt.confirm_searches + 1))
+    rt._odometry_at = lambda t, wait=False: None
+    return rt
+
+
+def test_a_pending_global_pose_is_confirmed_by_the_oldest_dropped_frame_at_once() -> None:
+    rt = _searching_runtime([False, True])
+    rt._localize(_cloud(1), np.zeros((10, 3)), 1.0)
+    assert rt.localizer.searched == [1.0, 2.0]  # frame 2, dropped during frame 1's search, searched next (not 5)
+    assert rt.confirm_searches == 1
+    assert rt.published == [1, 2, 3, 4, 5]  # frame 1's pose late, once frame 2 confirmed it; then the track to 5
+    assert rt.localizer.tracked == [[3.0, 4.0, 5.0]] and len(rt._backlog) == 0
+
+
+def test_a_failed_confirming_search_tracks_the_rest_and_searches_no_more() -> None:
+    rt = _searching_runtime([False, False])
+    rt._localize(_cloud(1), np.zeros((10, 3)), 1.0)
+    assert rt.localizer.searched == [1.0, 2.0]  # one confirming search only: the backlog does not become a queue
+    assert rt.localizer.tracked == [[3.0, 4.0, 5.0]] and rt.published == []  # the pending pose tracked, held
+    assert sorted(rt._held) == [1.0, 2.0, 3.0, 4.0, 5.0]  # each published if a later search confirms
+
+
+def test_without_confirm_next_dropped_the_newest_frame_confirms() -> None:
+    rt = _searching_runtime([False], next_dropped=False)
+    rt._localize(_cloud(1), np.zeros((10, 3)), 1.0)
+    assert rt.localizer.searched == [1.0] and rt.localizer.tracked == [[2.0, 3.0, 4.0, 5.0]] and rt.published == []

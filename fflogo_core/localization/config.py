@@ -102,8 +102,9 @@ class LocalizerConfig:
     polish_coarse_points: int = 500
     # A search's (whole map, near an initial pose, reacquire) fine polish stage on at most this many frame points,
     # evenly thinned; the score is on the whole frame either way, and the fallback and the jump check polish on the
-    # whole frame. 0 = all.
-    search_fine_points: int = 0
+    # whole frame. 0 = all. 1000: 35-45 % cheaper searches, the same verdict on 100 of 100 (BENCHMARKS.md, "A kidnap
+    # placed sooner")
+    search_fine_points: int = 1000
     # Tukey robust kernel scale (m): stereo outliers (mismatches, edges) beyond ~3 sigma get zero weight.
     icp_kernel_scale: float = 0.1
 
@@ -237,6 +238,9 @@ class LocalizerConfig:
     # Failed searches (ambiguous, or none passing the gate) tolerated in a row between two that agree: on the matcher
     # warehouse drive every other search of the right pose was ambiguous for 18 frames.
     global_confirm_max_misses: int = 1
+    # The frames tracked from a pending (unconfirmed) global pose: after this many rejected in a row it is dropped, so
+    # that the next search comes sooner (a look-alike does not track: real-time runs tracked all or none of them)
+    pending_track_max_failures: int = 3
     # 'ff_logo' grid: crops of this radius around XY positions every global_grid_stride metres, global_ff_hypotheses
     # coarse poses from each.
     global_crop_radius: float = 10.0
@@ -265,6 +269,8 @@ class LocalizerConfig:
         self.T_base_sensor = T
         if int(self.global_confirm_frames) < 1:
             raise ValueError(f"global_confirm_frames must be >= 1 (1: off), got {self.global_confirm_frames}")
+        if int(self.pending_track_max_failures) < 1:
+            raise ValueError(f"pending_track_max_failures must be >= 1, got {self.pending_track_max_failures}")
         if int(self.global_confirm_max_misses) < 0:
             raise ValueError(f"global_confirm_max_misses must be >= 0, got {self.global_confirm_max_misses}")
         if self.global_max_free_space is not None and not float(self.global_max_free_space) >= 0.0:

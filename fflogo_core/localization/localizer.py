@@ -615,10 +615,11 @@ class Localizer:
     def _advance_pending(self, frames: list[tuple[np.ndarray, float, np.ndarray | None]]) -> None:
         """Track the pending global pose through frames newer than it (ICP from its constant-velocity prediction, the
         tracking gate and fitness_drop_ratio of the track's last fitness; a rejected frame is skipped), so that the
-        next frame's search is compared with where the robot got to."""
+        next frame's search is compared with where the robot got to. After pending_track_max_failures rejected frames
+        in a row the pending pose is dropped."""
         c = self.cfg
         args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
-        tracked = 0
+        tracked = failures = 0
         for points, stamp, _ in frames:
             p = self._pending
             frame = self._frame(self._valid(points))
@@ -633,6 +634,12 @@ class Localizer:
                 p.motion.update(T, stamp)
                 p.track.append(self._estimate(al, stamp, "tracking", len(frame.points)))
                 tracked += 1
+                failures = 0
+            elif (failures := failures + 1) >= c.pending_track_max_failures:
+                log.info("unconfirmed global pose %s dropped: %d frames in a row did not track", np.round(p.pose[:3, 3], 2),
+                         failures)
+                self._pending = None
+                return
         log.info("unconfirmed global pose tracked through %d of %d frames", tracked, len(frames))
 
     def _reacquire(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray, gap: float,
