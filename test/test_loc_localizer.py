@@ -200,6 +200,21 @@ def test_catch_up_tracks_the_frames_dropped_during_a_global_search(localizer_fac
     assert loc.catch_up(frames[:2]) == []  # older than the last pose
 
 
+@pytest.mark.parametrize("full", [0, 3])
+def test_catch_up_tracks_the_first_frames_after_a_global_pose_by_the_full_path(localizer_factory, scene: SyntheticScene,
+                                                                               full: int, monkeypatch) -> None:
+    """From a search's pose ICP alone can slide (the matcher rooms drive): the first catch_up_full_frames frames after
+    a global pose go through the full tracking path (FF-LOGO, the fallback when doubtful), the rest through ICP."""
+    loc, later, frames, _ = _placed_then_dropped(localizer_factory(catch_up_full_frames=full), scene)
+    tracked, track = [], loc._track
+    monkeypatch.setattr(loc, "_track", lambda sensor, frame, prediction, stamp, *a: tracked.append(stamp) or
+                        track(sensor, frame, prediction, stamp, *a))
+    out = loc.catch_up(frames)
+    assert len(out) == len(frames) and all(e.accepted for e in out)
+    assert all(registration_errors(e.pose, T)[1] < 0.05 for e, (_, T) in zip(out, later))
+    assert tracked == [stamp for _, stamp, _ in frames[:full]]
+
+
 def test_catch_up_stops_at_a_frame_that_fits_far_worse_than_the_last(localizer_factory, scene: SyntheticScene) -> None:
     """A caught-up frame past the gate but below fitness_drop_ratio of the recent fitness (stray points here; a slide
     in a fast turn on a real drive) ends the catch-up, as tracking would reject it."""
@@ -215,8 +230,9 @@ def test_catch_up_stops_at_a_frame_that_fits_far_worse_than_the_last(localizer_f
 def test_catch_up_after_a_gap_runs_the_full_tracking_path(localizer_factory, scene: SyntheticScene) -> None:
     """The oldest kept frame arrives 1 s after the global pose, the robot 0.6 m further on: beyond the catch-up ICP's
     reach (0.3 m) from that pose, so the frame takes the full tracking path (FF-LOGO, fallback, checks) and the
-    contiguous frames after it the quick ICP; all are placed right. (ICP alone slid 0.64 m off on the matcher demo.)"""
-    loc = localizer_factory()
+    contiguous frames after it the quick ICP; all are placed right. (ICP alone slid 0.64 m off on the matcher demo.)
+    catch_up_full_frames off, so that only the gap decides."""
+    loc = localizer_factory(catch_up_full_frames=0)
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 16, 0.0, v=0.6)
     rng = np.random.default_rng(22)
     first = next(i for i, (stamp, T) in enumerate(poses[:3]) if loc.process(scene.frame(T, rng), stamp).accepted)

@@ -169,6 +169,11 @@ class LocalizerConfig:
     # a global search, an occlusion) runs the global search around the prediction, within max_speed x gap +
     # crop_margin (at most reacquire_max_radius): the track resumes on the newest frame, not on a stale one.
     reacquire_gap: float = 0.5
+    # The node's catch-up tracks this many frames after a global pose by the full tracking path (FF-LOGO, the
+    # fallback when doubtful) instead of ICP alone: from a search's pose 0.13 m off on the matcher rooms drive the
+    # catch-up ICP slid to 0.53 m at fitness 0.57-0.62, past the gate and the drop ratio; with 3 such frames it
+    # stayed within 0.11 m (BENCHMARKS.md, "The catch-up after a global pose"). 0: ICP alone.
+    catch_up_full_frames: int = 3
     reacquire_max_radius: float = 10.0
     # N rejections in a row -> lost -> global relocalization on that same frame.
     max_consecutive_rejections: int = 2
@@ -269,6 +274,8 @@ class LocalizerConfig:
         self.T_base_sensor = T
         if int(self.global_confirm_frames) < 1:
             raise ValueError(f"global_confirm_frames must be >= 1 (1: off), got {self.global_confirm_frames}")
+        if int(self.catch_up_full_frames) < 0:
+            raise ValueError(f"catch_up_full_frames must be >= 0, got {self.catch_up_full_frames}")
         if int(self.pending_track_max_failures) < 1:
             raise ValueError(f"pending_track_max_failures must be >= 1, got {self.pending_track_max_failures}")
         if int(self.global_confirm_max_misses) < 0:

@@ -150,6 +150,7 @@ class Localizer:
         self._last_stamp: float | None = None
         self._rejections = 0
         self._recent_fitness: deque[float] = deque(maxlen=10)
+        self._full_catch_ups = 0  # frames after a global pose that the catch-up still tracks by the full path
         self._last_covariance = UNKNOWN_COVARIANCE.copy()
         self._ff_memo: tuple[FramePoints | None, Described | None] = (None, None)  # the last frame's FF descriptors
         self._odom: np.ndarray | None = None  # T_odom_base at the frame being processed, when odometry gave it
@@ -230,9 +231,10 @@ class Localizer:
                 if len(frame.points) < c.min_frame_points:
                     continue
                 timings: dict[str, float] = {}
-                if self._last_stamp is not None and stamp - self._last_stamp > c.reacquire_gap:
+                if self._full_catch_ups > 0 or (self._last_stamp is not None and stamp - self._last_stamp > c.reacquire_gap):
                     # the oldest kept frame can be seconds after the global pose, beyond ICP's reach from it (on the
-                    # matcher demo ICP slid 0.64 m off and was accepted): the full tracking path, checks included
+                    # matcher demo ICP slid 0.64 m off and was accepted), and from a search's pose ICP alone can
+                    # slide (catch_up_full_frames): the full tracking path, checks included
                     al, _, _ = self._track(sensor, frame, prediction, stamp, timings)
                     if al is None:
                         break
@@ -665,6 +667,7 @@ class Localizer:
         self._rejections = 0
         self._pending = None
         self._recent_fitness.append(al.fitness)
+        self._full_catch_ups = self.cfg.catch_up_full_frames if mode == "global" else max(self._full_catch_ups - 1, 0)
         # a fallback corrects the track: the jump from the last pose is its error, and a velocity from it overshoots
         # the frames after it (on vga_ware3 the catch-up slid from 0.24 to 0.47 m off)
         keep = mode == "fallback" and self.cfg.fallback_keeps_velocity
