@@ -79,17 +79,21 @@ class FrameStats:
             self.last_outcome = "malformed"
 
     def on_estimate(self, status: str, accepted: bool, reason: str, mode: str, fitness: float, latency_s: float,
-                    stamp: Time, odometry: bool = False) -> None:
-        """The core handled a frame (predicted from odometry or not)."""
+                    stamp: Time, odometry: bool = False, confirm_search: bool = False) -> None:
+        """The core handled a frame (predicted from odometry or not; confirm_search: a dropped frame searched at once
+        to confirm a global pose, which stays counted as dropped, not processed or rejected)."""
         with self._lock:
-            self.processed += 1
+            if confirm_search:
+                self.confirm_searches += 1
+            else:
+                self.processed += 1
+                self.rejected += int(not accepted)
             self.frames_odometry += int(odometry)
             self.localized += int(accepted)
-            self.rejected += int(not accepted)
             self.status, self.reason, self.mode = status, reason, mode
             self.failure = NONE if accepted else failure_from_reason(reason)
             self.fitness, self.alignment_ms, self.last_stamp = fitness, latency_s * 1e3, stamp
-            self.last_outcome = "processed"
+            self.last_outcome = "confirm_search" if confirm_search else "processed"
 
     def on_caught_up(self, fitness: float, latency_s: float, stamp: Time) -> None:
         """A frame dropped during a global search was tracked afterwards (it stays counted as dropped)."""
@@ -99,13 +103,6 @@ class FrameStats:
             self.status, self.reason, self.mode, self.failure = TRACKING, "", "catch_up", NONE
             self.fitness, self.alignment_ms, self.last_stamp = fitness, latency_s * 1e3, stamp
             self.last_outcome = "caught_up"
-
-    def on_confirm_search(self, accepted: bool) -> None:
-        """A frame dropped during a global search was searched at once to confirm its pose (it stays counted as
-        dropped; when accepted it counts as localized)."""
-        with self._lock:
-            self.confirm_searches += 1
-            self.localized += int(accepted)
 
     def on_confirmed(self, count: int) -> None:
         """count earlier frames were published late: a later search confirmed the global pose they were placed from

@@ -1074,8 +1074,8 @@ class Fuzzer:
                 continue
             outcome, reason, _mode = outcomes[key]
             seen = reason if outcome == "malformed" else VALID if outcome == "processed" else outcome
-            if outcome == "caught_up" and st.expected == VALID:
-                seen = VALID  # dropped while a global search ran, tracked afterwards
+            if outcome in ("caught_up", "confirm_search") and st.expected == VALID:
+                seen = VALID  # dropped while a global search ran, tracked or searched afterwards
             if seen == st.expected:
                 st.burst_attributed += 1
             else:

@@ -455,22 +455,23 @@ class LocalizerRuntime:
         odom = self._odometry_at(stamp, wait=True)
         est = self.localizer.process(points, stamp, odom)
         self._last_accepted = est.accepted
-        if confirming_search:
-            self.stats.on_confirm_search(est.accepted)
-        else:
-            self.stats.on_estimate(est.status, est.accepted, est.reason, est.mode, est.fitness, est.latency,
-                                   msg.header.stamp, odometry=odom is not None)
+        self.stats.on_estimate(est.status, est.accepted, est.reason, est.mode, est.fitness, est.latency,
+                               msg.header.stamp, odometry=odom is not None, confirm_search=confirming_search)
         self._publish_confirmed(msg.header.stamp if self.localizer.confirming else None)
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
             self._publish_pose(est, msg.header.stamp)
         if est.mode == "global" and (est.accepted or self.localizer.confirming):
-            try:
-                nxt = None if confirming_search or not self.localizer.confirming or not s["confirm_next_dropped"] \
-                    else self._oldest_dropped(stamp)
-                if nxt is not None:  # the next frame's search confirms it now, before the track through the rest
+            if not confirming_search and self.localizer.confirming and s["confirm_next_dropped"] \
+                    and (nxt := self._oldest_dropped(stamp)) is not None:
+                try:  # the next frame's search confirms it now, before the track through the rest
                     self._localize(*nxt, confirming_search=True)
-                else:  # an unconfirmed global pose is tracked through the dropped frames, for the next search
-                    self._catch_up(stamp)
+                    return
+                except Exception as exc:  # noqa: BLE001 - this frame was handled; the catch-up below still runs
+                    self.get_logger().error(f"confirming search failed: {type(exc).__name__}: {exc}\n"
+                                            f"{traceback.format_exc()}", throttle_duration_sec=5.0)
+                    self.stats.on_error(self.localizer.state, f"{type(exc).__name__}: {exc}", nxt[0].header.stamp)
+            try:  # the frames dropped meanwhile: tracked from the global pose, or from the unconfirmed one for the next search
+                self._catch_up(stamp)
             except Exception as exc:  # noqa: BLE001 - the frame itself was handled and counted; only the catch-up is lost
                 self.get_logger().error(f"catch-up failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                                         throttle_duration_sec=5.0)
@@ -536,9 +537,9 @@ class LocalizerRuntime:
                     continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
             if self.localizer.confirming:  # tracks the unconfirmed global pose; published once confirmed
                 self.localizer.catch_up(frames)
-                self._held.update((f[1], m.header.stamp) for f, m in zip(frames, msgs))
                 if not frames or not self.localizer.confirming:  # none left, or the pending pose did not track
                     return
+                self._held.update((f[1], m.header.stamp) for f, m in zip(frames, msgs))
                 after = frames[-1][1]  # and the frames dropped meanwhile: the next search compares with the newest
                 continue
             estimates = self.localizer.catch_up(frames)

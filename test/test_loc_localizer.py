@@ -217,8 +217,9 @@ def test_catch_up_tracks_the_first_frames_after_a_global_pose_by_the_full_path(l
 
 def test_catch_up_stops_at_a_frame_that_fits_far_worse_than_the_last(localizer_factory, scene: SyntheticScene) -> None:
     """A caught-up frame past the gate but below fitness_drop_ratio of the recent fitness (stray points here; a slide
-    in a fast turn on a real drive) ends the catch-up, as tracking would reject it."""
-    loc, later, frames, rng = _placed_then_dropped(localizer_factory(), scene)
+    in a fast turn on a real drive) ends the catch-up, as tracking would reject it (catch_up_full_frames off: the ICP
+    branch alone)."""
+    loc, later, frames, rng = _placed_then_dropped(localizer_factory(catch_up_full_frames=0), scene)
     stray = rng.uniform((-1.2, -0.8, 0.8), (1.2, 0.8, 2.2), size=(6000, 3))  # free space in front of the camera
     poor = (np.vstack([frames[2][0], stray]), frames[2][1], None)
     fit = loc.map.fitness(loc._frame(loc._valid(poor[0])).points, later[2][1], loc.cfg.eval_distance)
@@ -361,15 +362,19 @@ def test_catch_up_tracks_an_unconfirmed_pose_for_the_next_search(localizer_facto
 @pytest.mark.parametrize("max_failures", [3, 100])
 def test_a_pending_pose_that_does_not_track_is_dropped(localizer_factory, scene: SyntheticScene, max_failures: int) -> None:
     """A search on frame 0, then frames seen from 2.5 m and 100 deg away (a look-alike's pending pose meets frames it
-    does not fit): after pending_track_max_failures of them in a row the pending pose is dropped, the rest untried."""
+    does not fit): after pending_track_max_failures of them in a row the pending pose is dropped; the count carries
+    over between catch-up calls (the node's rounds)."""
     poses = _clear_start(1)
     far = _segment(xyz_rpy_to_matrix((6.5, 3.0, 0.0), (0.0, 0.0, 2.75)), 6, 0.1)
     rng = np.random.default_rng(33)
     loc = localizer_factory(pending_track_max_failures=max_failures)
     first = loc.process(scene.frame(poses[0][1], rng), poses[0][0])
     assert not first.accepted and loc.confirming
-    loc.catch_up([(scene.frame(T, rng), stamp, None) for stamp, T in far])
-    assert loc.confirming == (max_failures > len(far))
+    frames = [(scene.frame(T, rng), stamp, None) for stamp, T in far]
+    loc.catch_up(frames[:2])  # two rounds of the node's catch-up: 2 frames, then 1
+    assert loc.confirming
+    loc.catch_up(frames[2:3])
+    assert loc.confirming == (max_failures > 3)
     assert loc.take_confirmed() == []
 
 

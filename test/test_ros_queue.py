@@ -9,6 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from fflogo_ros.diagnostics import FrameStats
 from fflogo_ros.node import FrameQueue, LocalizerRuntime
 
 
@@ -147,10 +148,7 @@ def _searching_runtime(verdicts: list[bool], next_dropped: bool = True):
     rt = _tracking_runtime((2, 3, 4, 5))
     rt.settings = {"confirm_next_dropped": next_dropped, "publish_rejected": False, "catch_up_frames": 30}
     rt.localizer = _SearchingLocalizer(verdicts)
-    rt.confirm_searches = 0
-    rt.stats = SimpleNamespace(on_estimate=lambda *a, **k: None, on_caught_up=lambda *a: None,
-                               on_confirmed=lambda n: None,
-                               on_confirm_search=lambda ok: setattr(rt, "confirm_searches", rt.confirm_searches + 1))
+    rt.stats = FrameStats()
     rt._odometry_at = lambda t, wait=False: None
     return rt
 
@@ -159,7 +157,8 @@ def test_a_pending_global_pose_is_confirmed_by_the_oldest_dropped_frame_at_once(
     rt = _searching_runtime([False, True])
     rt._localize(_cloud(1), np.zeros((10, 3)), 1.0)
     assert rt.localizer.searched == [1.0, 2.0]  # frame 2, dropped during frame 1's search, searched next (not 5)
-    assert rt.confirm_searches == 1
+    assert (rt.stats.processed, rt.stats.confirm_searches, rt.stats.rejected, rt.stats.localized) == (1, 1, 1, 4)
+    assert rt.stats.status == "tracking" and rt.stats.last_outcome == "caught_up"
     assert rt.published == [1, 2, 3, 4, 5]  # frame 1's pose late, once frame 2 confirmed it; then the track to 5
     assert rt.localizer.tracked == [[3.0, 4.0, 5.0]] and len(rt._backlog) == 0
 
@@ -169,10 +168,10 @@ def test_a_failed_confirming_search_tracks_the_rest_and_searches_no_more() -> No
     rt._localize(_cloud(1), np.zeros((10, 3)), 1.0)
     assert rt.localizer.searched == [1.0, 2.0]  # one confirming search only: the backlog does not become a queue
     assert rt.localizer.tracked == [[3.0, 4.0, 5.0]] and rt.published == []  # the pending pose tracked, held
-    assert sorted(rt._held) == [1.0, 2.0, 3.0, 4.0, 5.0]  # each published if a later search confirms
+    assert sorted(rt._held) == [1.0, 2.0, 3.0, 4.0, 5.0]  # held while a pose waits (the node's bookkeeping)
 
 
-def test_without_confirm_next_dropped_the_newest_frame_confirms() -> None:
+def test_without_confirm_next_dropped_the_pending_pose_is_tracked_through_every_dropped_frame() -> None:
     rt = _searching_runtime([False], next_dropped=False)
     rt._localize(_cloud(1), np.zeros((10, 3)), 1.0)
     assert rt.localizer.searched == [1.0] and rt.localizer.tracked == [[2.0, 3.0, 4.0, 5.0]] and rt.published == []

@@ -112,6 +112,7 @@ class Pending:
     stamp: float
     agreeing: int = 1
     misses: int = 0
+    track_failures: int = 0  # frames in a row its track could not place
     track: list[Estimate] = field(default_factory=list)  # the frames placed from it so far, oldest first
     motion: MotionModel = field(default_factory=MotionModel)  # constant velocity over the track
 
@@ -235,10 +236,11 @@ class Localizer:
                     # the oldest kept frame can be seconds after the global pose, beyond ICP's reach from it (on the
                     # matcher demo ICP slid 0.64 m off and was accepted), and from a search's pose ICP alone can
                     # slide (catch_up_full_frames): the full tracking path, checks included
-                    al, _, _ = self._track(sensor, frame, prediction, stamp, timings)
+                    al, mode, _ = self._track(sensor, frame, prediction, stamp, timings)
                     if al is None:
                         break
                 else:
+                    mode = "tracking"
                     args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
                     T = icp_point_to_plane(self.map, frame, self._still_or(frame, prediction), *args)
                     al = score(self.map, frame, T, c.eval_distance)
@@ -251,7 +253,8 @@ class Localizer:
                         break
                 if (anchor := self._live_anchor()) is not None and self._off_dead_reckoning(al.pose, anchor):
                     break
-                est = self._accept(al, stamp, "tracking", len(frame.points), {**timings, "catch_up": time.perf_counter() - t0})
+                # the full path's mode: a fallback's pose keeps the track's velocity (fallback_keeps_velocity)
+                est = self._accept(al, stamp, mode, len(frame.points), {**timings, "catch_up": time.perf_counter() - t0})
                 est.latency = time.perf_counter() - t0
                 out.append(est)
         return out
@@ -621,7 +624,7 @@ class Localizer:
         in a row the pending pose is dropped."""
         c = self.cfg
         args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
-        tracked = failures = 0
+        tracked = 0
         for points, stamp, _ in frames:
             p = self._pending
             frame = self._frame(self._valid(points))
@@ -636,10 +639,12 @@ class Localizer:
                 p.motion.update(T, stamp)
                 p.track.append(self._estimate(al, stamp, "tracking", len(frame.points)))
                 tracked += 1
-                failures = 0
-            elif (failures := failures + 1) >= c.pending_track_max_failures:
+                p.track_failures = 0
+                continue
+            p.track_failures += 1
+            if p.track_failures >= c.pending_track_max_failures:
                 log.info("unconfirmed global pose %s dropped: %d frames in a row did not track", np.round(p.pose[:3, 3], 2),
-                         failures)
+                         p.track_failures)
                 self._pending = None
                 return
         log.info("unconfirmed global pose tracked through %d of %d frames", tracked, len(frames))
