@@ -115,8 +115,8 @@ fflogo_localizer:
       fallback_max_jump_rotation_deg: 180.0  # gate for the FF-LOGO fallback on the crop: max jump (deg)
       jump_check_radius: 3.0  # a pose beyond the tracking jump limits (max_jump_*) is flagged as ambiguous when the global search within this radius (m) of the prediction finds a distinct, better-fitting pose (0 = off)
       reacquire_gap: 0.5  # a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction
-      catch_up_full_frames: 3  # LocalizerConfig.catch_up_full_frames (see its comment in fflogo_core)
       reacquire_max_radius: 10.0  # largest radius (m) of that search
+      catch_up_full_frames: 3  # LocalizerConfig.catch_up_full_frames (see its comment in fflogo_core)
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized
       max_translation_std: 0.0  # gate on the largest translational std (m) of the covariance (0.0 = None)
       max_prediction_dt: 1.0  # gaps longer than this (s) predict no motion instead of extrapolating

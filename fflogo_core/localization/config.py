@@ -169,12 +169,12 @@ class LocalizerConfig:
     # a global search, an occlusion) runs the global search around the prediction, within max_speed x gap +
     # crop_margin (at most reacquire_max_radius): the track resumes on the newest frame, not on a stale one.
     reacquire_gap: float = 0.5
+    reacquire_max_radius: float = 10.0
     # The node's catch-up tracks this many frames after a global pose by the full tracking path (FF-LOGO, the
     # fallback when doubtful) instead of ICP alone: from a search's pose 0.13 m off on the matcher rooms drive the
     # catch-up ICP slid to 0.53 m at fitness 0.57-0.62, past the gate and the drop ratio; with 3 such frames it
     # stayed within 0.11 m (BENCHMARKS.md, "The catch-up after a global pose"). 0: ICP alone.
     catch_up_full_frames: int = 3
-    reacquire_max_radius: float = 10.0
     # N rejections in a row -> lost -> global relocalization on that same frame.
     max_consecutive_rejections: int = 2
     # Optional degeneracy gate: largest translational std (m) from the covariance; None disables it.
