@@ -108,6 +108,7 @@ fflogo_localizer:
       same_pose_translation: 0.05  # LocalizerConfig.same_pose_translation (see its comment in fflogo_core)
       same_pose_rotation_deg: 1.0  # LocalizerConfig.same_pose_rotation_deg (see its comment in fflogo_core)
       fallback_keeps_velocity: true  # LocalizerConfig.fallback_keeps_velocity (see its comment in fflogo_core)
+      fallback_polish_iterations: 40  # LocalizerConfig.fallback_polish_iterations (see its comment in fflogo_core)
       fallback_radius: 1.0  # LocalizerConfig.fallback_radius (see its comment in fflogo_core)
       fallback_max_hypotheses: 3  # LocalizerConfig.fallback_max_hypotheses (see its comment in fflogo_core)
       fallback_spin_step_deg: 45.0  # fallback 'ff' also tries the prediction turned in place by multiples of this (deg; 0 = off)

@@ -5,6 +5,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 import pytest
 
 from fflogo_core.geometry import registration_errors, xyz_rpy_to_matrix
@@ -178,6 +179,28 @@ def test_long_gap_is_reacquired_on_the_newest_frame(localizer_factory, scene: Sy
         assert e.accepted and e.mode == "global" and te < 0.05, e.reason
     else:
         assert not e.accepted and "reacquire" not in e.reason
+
+
+def test_after_a_reacquire_the_track_goes_on_where_the_scene_fits_less(localizer_factory, scene: SyntheticScene) -> None:
+    """After 2 s without a frame the view fits ~0.7 of the frames before (a 3 m wall that the map lacks fills part of
+    it; after a turn in place on vga_ware in real time, 0.64 against 0.97): the reacquire places the newest frame, and
+    its fitness is the new baseline, so the frames after it are tracked, not rejected against the frames before the
+    gap (fitness_drop_ratio 0.8)."""
+    loc = localizer_factory()
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 6, 0.0)
+    before = [e.fitness for e, _, _ in _run(loc, scene, poses) if e.accepted]
+    assert len(before) >= 3
+    start = poses[-1][1] @ xyz_rpy_to_matrix((1.5, 0.3, 0.0), (0.0, 0.0, np.radians(40.0)))
+    later = _segment(start, 5, poses[-1][0] + 2.0)
+    wall = o3d.geometry.TriangleMesh.create_box(0.3, 3.0, 2.0).translate((3.0, -1.5, 0.0)).transform(start)
+    changed = scene.mesh + wall
+    raycaster = o3d.t.geometry.RaycastingScene()
+    raycaster.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(changed))
+    out = _run(loc, SyntheticScene(changed, raycaster, scene.size), later, seed=41)
+    assert out[0][0].accepted and out[0][0].mode == "global", out[0][0].reason
+    assert all(e.fitness < 0.8 * np.median(before) for e, _, _ in out), [e.fitness for e, _, _ in out]  # the premise
+    assert all(e.accepted for e, _, _ in out[1:]), [e.reason for e, _, _ in out]
+    assert all(te < 0.05 for _, te, _ in out), [te for _, te, _ in out]
 
 
 def _placed_then_dropped(loc: Localizer, scene: SyntheticScene):
@@ -511,6 +534,20 @@ def test_a_fallback_that_finds_the_tracked_pose_again_is_judged_as_tracking(loca
     assert out[6].accepted and out[6].mode == "tracking" and "fallback" in out[6].timings, out[6].reason
     assert all(e.accepted for e in out[6:])
     assert not run(same=False)[6].accepted  # without the rule the fallback's stricter ratio rejects it
+
+
+def test_the_fallback_polishes_its_candidates_for_fallback_polish_iterations(localizer_factory, scene: SyntheticScene,
+                                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fallback's fine polish stage runs fallback_polish_iterations (a spin's candidate converges slowly along an
+    aisle: on vga_ware 20 stopped 0.35 m off), the searches keep polish_icp_iterations."""
+    loc = localizer_factory(fallback_polish_iterations=33)
+    seen, polish = [], loc.global_localizer.polish_all
+    monkeypatch.setattr(loc.global_localizer, "polish_all",
+                        lambda frame, seeds, *a, **k: seen.append(k.get("fine_iterations", 0)) or polish(frame, seeds, *a, **k))
+    T = xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3))
+    sensor = loc._valid(scene.frame(T, np.random.default_rng(3)))
+    assert loc._fallback(sensor, loc._frame(sensor), T) is not None
+    assert seen == [33]
 
 
 def _blinded(loc: Localizer, scene: SyntheticScene, poses: list[tuple[float, np.ndarray]], blind: range,

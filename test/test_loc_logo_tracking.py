@@ -116,3 +116,14 @@ def test_a_searchs_fine_polish_runs_on_search_fine_points_and_scores_the_whole_f
     sizes.clear()
     gl.polish_all(frame, [start])  # the fallback's and the jump check's polish: the whole frame
     assert sizes == [300, len(frame.points)]
+
+
+def test_the_fine_polish_runs_its_own_iteration_count() -> None:
+    """fine_iterations sets the fine stage's count (the fallback's fallback_polish_iterations): with one wide and one
+    fine iteration a seed 0.25 m / 6 deg off is still off, with 40 fine ones it converges."""
+    lmap, frame, T_true = _setup()
+    gl = GlobalLocalizer(lmap, LocalizerConfig(polish_icp_iterations=1), lambda *a: np.eye(4))
+    seed = T_true @ xyz_rpy_to_matrix((0.25, -0.1, 0.0), (0.0, 0.0, np.radians(6.0)))
+    short, long = (gl.polish_all(frame, [seed], fine_iterations=n)[0] for n in (0, 40))
+    assert registration_errors(short.pose, T_true)[1] > 0.05
+    assert registration_errors(long.pose, T_true)[1] < 0.03 and long.fitness > short.fitness

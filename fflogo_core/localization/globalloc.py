@@ -100,17 +100,21 @@ class GlobalLocalizer:
         """Coarse-to-fine point-to-plane ICP of a hypothesis (4x, then 1x icp_max_distance), scored on the map."""
         return self.polish_all(frame, [T0])[0]
 
-    def polish_all(self, frame: FramePoints, seeds: list[np.ndarray], fine_points: int = 0) -> list[Alignment]:
+    def polish_all(self, frame: FramePoints, seeds: list[np.ndarray], fine_points: int = 0,
+                   fine_iterations: int = 0) -> list[Alignment]:
         """polish of every seed, their ICPs side by side (one KD-tree query per iteration for all; the wide stage on
-        polish_coarse_points of the frame, the fine one on fine_points, 0 = all), each scored on the whole frame."""
+        polish_coarse_points of the frame, the fine one on fine_points, 0 = all, for fine_iterations, 0 =
+        polish_icp_iterations), each scored on the whole frame."""
         if not seeds:
             return []
         c = self.cfg
         T = np.asarray(seeds, dtype=np.float64)
-        stages = ((thinned(frame, c.polish_coarse_points), 4.0 * c.icp_max_distance, 4.0 * c.icp_kernel_scale),
-                  (thinned(frame, fine_points), c.icp_max_distance, c.icp_kernel_scale))
-        for points, dist, kernel in stages:
-            T = np.asarray(icp_point_to_plane_batch(self.map, [points] * len(T), T, dist, c.polish_icp_iterations, kernel,
+        stages = ((thinned(frame, c.polish_coarse_points), 4.0 * c.icp_max_distance, 4.0 * c.icp_kernel_scale,
+                   c.polish_icp_iterations),
+                  (thinned(frame, fine_points), c.icp_max_distance, c.icp_kernel_scale,
+                   fine_iterations or c.polish_icp_iterations))
+        for points, dist, kernel, iterations in stages:
+            T = np.asarray(icp_point_to_plane_batch(self.map, [points] * len(T), T, dist, iterations, kernel,
                                                     c.icp_min_step))
         return [score(self.map, frame, X, c.eval_distance) for X in T]
 

@@ -488,7 +488,7 @@ class Localizer:
             except ValueError as exc:
                 log.info("FF-LOGO fallback failed: %s", exc)
                 return None
-        polished = gl.polish_all(frame, hyps)
+        polished = gl.polish_all(frame, hyps, fine_iterations=c.fallback_polish_iterations)
         return max(polished, key=lambda a: a.fitness, default=None)
 
     def _refine(self, frame: FramePoints, prediction: np.ndarray, timings: dict[str, float]) -> np.ndarray:
@@ -571,7 +571,6 @@ class Localizer:
         self._pending = None
         self._anchor = None  # an independent whole-map pose: the odometry's dead reckoning no longer bounds the track
         self._lost = False
-        self._recent_fitness.clear()  # a new baseline for the consistency checks
         if prediction is None or not gate(self._thresholds(c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg),
                                           1.0, 0.0, al.pose, prediction).accepted:
             self.motion.reset()  # a real jump (kidnap, new initial pose): the old velocity means nothing
@@ -673,6 +672,11 @@ class Localizer:
         self._localized_once = True
         self._rejections = 0
         self._pending = None
+        if mode == "global":
+            # a search's pose (whole map or a reacquire) starts a new baseline for the consistency checks: after a
+            # gap the scene may fit far less than the frames before it (vga_ware in real time: 0.97 before a turn in
+            # place, 0.64 after it, and every frame after a right reacquire failed 0.8 x the old median)
+            self._recent_fitness.clear()
         self._recent_fitness.append(al.fitness)
         self._full_catch_ups = self.cfg.catch_up_full_frames if mode == "global" else max(self._full_catch_ups - 1, 0)
         # a fallback corrects the track: the jump from the last pose is its error, and a velocity from it overshoots
