@@ -1,0 +1,71 @@
+"""A real-time run's frame order, replayed in lockstep: the frames the node processed live (a run's `frames.csv` from
+`fflogo replay --rate 1`) go through `Localizer.process`, the frames between two of them through `Localizer.catch_up`
+(the node offers the frames dropped meanwhile, oldest first), so that what the node met in real time can be studied
+frame by frame without the clock (a check of a run, not a benchmark: each frame's latency is no longer the node's).
+
+The shipped LocalizerConfig with the drive's extrinsic; --set FIELD=VALUE[,...] changes fields (parsed as
+`localization.bench --variant`). BENCHMARKS.md, "vga_ware in real time":
+
+    python tools/realtime_order.py out/drives_b/vga_ware/demo out/rt_d/vga_ware_final_1 --show 94 140
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from fflogo_core.geometry import registration_errors
+from fflogo_core.localization.bench import parse_variant, read_drive
+from fflogo_core.localization.config import LocalizerConfig
+from fflogo_core.localization.localizer import Localizer
+
+LIVE_MODES = ("tracking", "fallback", "global")
+
+
+def live_frames(run: Path) -> list[int]:
+    """Indices of the frames the run's node processed live (a mode other than catch-up, and an alignment time)."""
+    with open(run / "frames.csv", newline="") as f:
+        return [int(r["index"]) for r in csv.DictReader(f) if r["mode"] in LIVE_MODES and r["alignment_ms"] != "nan"]
+
+
+def main() -> None:
+    """Print each shown frame (index, live / cu, status, mode, fitness, TE m, reason), then the totals."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("bag", help="a drive's bag folder (map.pcd and <bag>.json beside it)")
+    ap.add_argument("run", type=Path, help="the output folder of `fflogo replay --rate 1` on that drive")
+    ap.add_argument("--show", type=int, nargs=2, default=(0, -1), metavar=("FIRST", "LAST"), help="frames to print")
+    ap.add_argument("--set", default="", metavar="FIELD=VALUE[,FIELD=VALUE]")
+    args = ap.parse_args()
+    drive = read_drive(args.bag)
+    loc = Localizer(drive.map_points, LocalizerConfig(T_base_sensor=drive.T_base_sensor, **parse_variant(f"run:{args.set}")[1]))
+    first, last = args.show[0], args.show[1] if args.show[1] >= 0 else len(drive.frames)
+    index = {round(stamp, 6): i for i, (stamp, _) in enumerate(drive.frames)}
+    accepted = off = 0
+
+    def frame(i: int) -> tuple[np.ndarray, float, None]:
+        return drive.frames[i][1], drive.frames[i][0], None
+
+    def report(est, how: str) -> None:
+        nonlocal accepted, off
+        i = index[round(est.stamp, 6)]
+        truth = drive.truth.get(round(est.stamp, 6))
+        te = registration_errors(est.pose, truth)[1] if est.pose is not None and truth is not None else float("nan")
+        accepted += est.accepted
+        off += bool(est.accepted and te > 0.3)
+        if first <= i <= last:
+            print(f"{i} {how} {est.status} {est.mode} {est.fitness:.3f} {te:.3f} {est.reason[:100]}")
+
+    previous = None
+    for i in live_frames(args.run):
+        if previous is not None and i - previous > 1:
+            for est in loc.catch_up([frame(j) for j in range(previous + 1, i)]):
+                report(est, "cu")
+        report(loc.process(*frame(i)), "live")
+        previous = i
+    print(f"accepted {accepted} of {len(drive.frames)}; accepted > 0.3 m off {off}")
+
+
+if __name__ == "__main__":
+    main()
