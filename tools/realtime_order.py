@@ -31,7 +31,8 @@ def live_frames(run: Path) -> list[int]:
 
 
 def main() -> None:
-    """Print each shown frame (index, live / cu, status, mode, fitness, TE m, reason), then the totals."""
+    """Print each shown frame (index, live / cu, status, mode, fitness, TE m, the covariance's largest translation std
+    m, reason), then the totals."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("bag", help="a drive's bag folder (map.pcd and <bag>.json beside it)")
     ap.add_argument("run", type=Path, help="the output folder of `fflogo replay --rate 1` on that drive")
@@ -55,7 +56,7 @@ def main() -> None:
         accepted += est.accepted
         off += bool(est.accepted and te > 0.3)
         if first <= i <= last:
-            print(f"{i} {how} {est.status} {est.mode} {est.fitness:.3f} {te:.3f} {est.reason[:100]}")
+            print(f"{i} {how} {est.status} {est.mode} {est.fitness:.3f} {te:.3f} std {np.sqrt(np.linalg.eigvalsh(est.covariance[:3, :3]).max()):.3f} {est.reason[:100]}")
 
     previous = None
     for i in live_frames(args.run):
