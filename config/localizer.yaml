@@ -90,7 +90,7 @@ fflogo_localizer:
       icp_max_distance: 0.3  # tracking ICP correspondence distance (m)
       icp_max_iterations: 6  # tracking ICP iterations
       icp_min_step: 0.0003  # LocalizerConfig.icp_min_step (see its comment in fflogo_core)
-      polish_icp_iterations: 20  # ICP iterations per stage of the coarse-to-fine polish of global, fallback and check hypotheses
+      polish_icp_iterations: 20  # ICP iterations per stage of the coarse-to-fine polish of global and check hypotheses (and the wide stage of the fallback's)
       polish_coarse_points: 500  # LocalizerConfig.polish_coarse_points (see its comment in fflogo_core)
       search_fine_points: 1000  # LocalizerConfig.search_fine_points (see its comment in fflogo_core)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
@@ -108,7 +108,7 @@ fflogo_localizer:
       same_pose_translation: 0.05  # LocalizerConfig.same_pose_translation (see its comment in fflogo_core)
       same_pose_rotation_deg: 1.0  # LocalizerConfig.same_pose_rotation_deg (see its comment in fflogo_core)
       fallback_keeps_velocity: true  # LocalizerConfig.fallback_keeps_velocity (see its comment in fflogo_core)
-      fallback_polish_iterations: 40  # LocalizerConfig.fallback_polish_iterations (see its comment in fflogo_core)
+      fallback_polish_iterations: 40  # ICP iterations of the fine stage of the fallback's polish (0: polish_icp_iterations)
       fallback_radius: 1.0  # LocalizerConfig.fallback_radius (see its comment in fflogo_core)
       fallback_max_hypotheses: 3  # LocalizerConfig.fallback_max_hypotheses (see its comment in fflogo_core)
       fallback_spin_step_deg: 45.0  # fallback 'ff' also tries the prediction turned in place by multiples of this (deg; 0 = off)

@@ -154,7 +154,9 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "icp_max_distance": "tracking ICP correspondence distance (m)",
     "icp_max_iterations": "tracking ICP iterations",
     "icp_kernel_scale": "Tukey kernel scale (m) of tracking ICP",
-    "polish_icp_iterations": "ICP iterations per stage of the coarse-to-fine polish of global, fallback and check hypotheses",
+    "polish_icp_iterations": "ICP iterations per stage of the coarse-to-fine polish of global and check hypotheses (and "
+                             "the wide stage of the fallback's)",
+    "fallback_polish_iterations": "ICP iterations of the fine stage of the fallback's polish (0: polish_icp_iterations)",
     "eval_distance": "inlier distance (m) of the fitness / inlier RMSE gate",
     "min_fitness": "gate: reject a result whose fitness (inlier share at eval_distance) is below this",
     "max_inlier_rmse": "gate: reject a result whose inlier RMSE (m) is above this",

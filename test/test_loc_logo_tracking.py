@@ -127,3 +127,5 @@ def test_the_fine_polish_runs_its_own_iteration_count() -> None:
     short, long = (gl.polish_all(frame, [seed], fine_iterations=n)[0] for n in (0, 40))
     assert registration_errors(short.pose, T_true)[1] > 0.05
     assert registration_errors(long.pose, T_true)[1] < 0.03 and long.fitness > short.fitness
+    with pytest.raises(ValueError, match="fallback_polish_iterations"):
+        LocalizerConfig(fallback_polish_iterations=-1)

@@ -1,7 +1,10 @@
 """A real-time run's frame order, replayed in lockstep: the frames the node processed live (a run's `frames.csv` from
 `fflogo replay --rate 1`) go through `Localizer.process`, the frames between two of them through `Localizer.catch_up`
-(the node offers the frames dropped meanwhile, oldest first), so that what the node met in real time can be studied
-frame by frame without the clock (a check of a run, not a benchmark: each frame's latency is no longer the node's).
+as the node offers them (all of them after a global pose, accepted or waiting for confirmation; the newest
+catch_up_tracking_frames after an accepted tracked frame; none after a rejected one), so that what the node met in
+real time can be studied frame by frame without the clock (a check of a run, not a benchmark: each frame's latency
+is no longer the node's). Rows published but without diagnostics (their message was lost) cannot be told live or
+caught up; they are treated as dropped, and listed.
 
 The shipped LocalizerConfig with the drive's extrinsic; --set FIELD=VALUE[,...] changes fields (parsed as
 `localization.bench --variant`). BENCHMARKS.md, "vga_ware in real time":
@@ -22,12 +25,17 @@ from fflogo_core.localization.config import LocalizerConfig
 from fflogo_core.localization.localizer import Localizer
 
 LIVE_MODES = ("tracking", "fallback", "global")
+CATCH_UP_TRACKING_FRAMES = 6  # the node's catch_up_tracking_frames default
 
 
-def live_frames(run: Path) -> list[int]:
-    """Indices of the frames the run's node processed live (a mode other than catch-up, and an alignment time)."""
+def live_frames(run: Path) -> tuple[list[int], list[int]]:
+    """(indices of the frames the run's node processed live: a mode other than catch-up and an alignment time;
+    indices of the frames published without diagnostics)."""
     with open(run / "frames.csv", newline="") as f:
-        return [int(r["index"]) for r in csv.DictReader(f) if r["mode"] in LIVE_MODES and r["alignment_ms"] != "nan"]
+        rows = list(csv.DictReader(f))
+    live = [int(r["index"]) for r in rows if r["mode"] in LIVE_MODES and r["alignment_ms"] != "nan"]
+    unknown = [int(r["index"]) for r in rows if r["status"] == "unanswered" and r["published"] == "1"]
+    return live, unknown
 
 
 def main() -> None:
@@ -58,12 +66,22 @@ def main() -> None:
         if first <= i <= last:
             print(f"{i} {how} {est.status} {est.mode} {est.fitness:.3f} {te:.3f} std {np.sqrt(np.linalg.eigvalsh(est.covariance[:3, :3]).max()):.3f} {est.reason[:100]}")
 
-    previous = None
-    for i in live_frames(args.run):
-        if previous is not None and i - previous > 1:
-            for est in loc.catch_up([frame(j) for j in range(previous + 1, i)]):
-                report(est, "cu")
-        report(loc.process(*frame(i)), "live")
+    live, unknown = live_frames(args.run)
+    if unknown:
+        print(f"published without diagnostics (taken as dropped): {unknown}")
+    previous, prior = None, None
+    for i in live:
+        dropped = [frame(j) for j in range(previous + 1, i)] if previous is not None else []
+        if dropped and prior.mode == "global" and (prior.accepted or loc.confirming):
+            offered = dropped  # the node catches up every frame dropped during a search
+        elif dropped and prior.accepted and loc.state == "tracking":
+            offered = dropped[-CATCH_UP_TRACKING_FRAMES:]
+        else:
+            offered = []
+        for est in loc.catch_up(offered) if offered else []:
+            report(est, "cu")
+        prior = loc.process(*frame(i))
+        report(prior, "live")
         previous = i
     print(f"accepted {accepted} of {len(drive.frames)}; accepted > 0.3 m off {off}")
 

@@ -280,6 +280,9 @@ class LocalizerConfig:
             raise ValueError(f"global_confirm_frames must be >= 1 (1: off), got {self.global_confirm_frames}")
         if int(self.catch_up_full_frames) < 0:
             raise ValueError(f"catch_up_full_frames must be >= 0, got {self.catch_up_full_frames}")
+        if int(self.fallback_polish_iterations) < 0:
+            raise ValueError(f"fallback_polish_iterations must be >= 0 (0: polish_icp_iterations), got "
+                             f"{self.fallback_polish_iterations}")
         if int(self.pending_track_max_failures) < 1:
             raise ValueError(f"pending_track_max_failures must be >= 1, got {self.pending_track_max_failures}")
         if int(self.global_confirm_max_misses) < 0:
