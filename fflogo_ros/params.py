@@ -157,6 +157,10 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "polish_icp_iterations": "ICP iterations per stage of the coarse-to-fine polish of global and check hypotheses (and "
                              "the wide stage of the fallback's)",
     "fallback_polish_iterations": "ICP iterations of the fine stage of the fallback's polish (0: polish_icp_iterations)",
+    "covariance_profile_max_shift": "published covariance: also raised along base x / y where the pose shifted by up to "
+                                    "this (m) still fits covariance_profile_ratio of it (0: the Hessian alone)",
+    "covariance_profile_ratio": "published covariance: the share of the pose's fitness a shifted pose must keep to count "
+                                "as indistinguishable",
     "eval_distance": "inlier distance (m) of the fitness / inlier RMSE gate",
     "min_fitness": "gate: reject a result whose fitness (inlier share at eval_distance) is below this",
     "max_inlier_rmse": "gate: reject a result whose inlier RMSE (m) is above this",

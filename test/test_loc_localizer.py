@@ -203,6 +203,20 @@ def test_after_a_reacquire_the_track_goes_on_where_the_scene_fits_less(localizer
     assert all(te < 0.05 for _, te, _ in out), [te for _, te, _ in out]
 
 
+def test_the_fitness_profile_only_widens_the_published_covariance(localizer_factory, scene: SyntheticScene) -> None:
+    """covariance_profile_max_shift changes the covariances, never the poses; off, the Hessian covariance alone. In
+    this room a shift of 0.1 m loses more than 5 % of the fit (nothing widens at the default ratio 0.95); at 0.5 the
+    profile is flat enough to widen them."""
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 5, 0.0)
+    off, on, sharp = (_run(localizer_factory(covariance_profile_max_shift=s, covariance_profile_ratio=r), scene, poses)
+                      for s, r in ((0.0, 0.95), (0.3, 0.5), (0.3, 0.95)))
+    assert all(np.allclose(a.covariance, b.covariance) for (a, _, _), (b, _, _) in zip(off, sharp))
+    pairs = [(a, b) for (a, _, _), (b, _, _) in zip(off, on) if a.accepted]
+    assert len(pairs) >= 3 and all(b.accepted and np.allclose(a.pose, b.pose) for a, b in pairs)
+    grown = [np.trace(b.covariance[:3, :3]) - np.trace(a.covariance[:3, :3]) for a, b in pairs]
+    assert min(grown) >= -1e-12 and max(grown) > 0.0, grown
+
+
 def _placed_then_dropped(loc: Localizer, scene: SyntheticScene):
     """loc placed by the first of 8 frames it accepts; (loc, the later poses, their frames for catch_up, the rng)."""
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 8, 0.0)

@@ -6,7 +6,7 @@ import pytest
 
 from fflogo_core.geometry import xyz_rpy_to_matrix
 from fflogo_core.localization.config import LocalizerConfig
-from fflogo_core.localization.covariance import point_to_plane_covariance
+from fflogo_core.localization.covariance import point_to_plane_covariance, profile_inflated
 from fflogo_core.localization.gating import GateThresholds, gate, pose_jump
 from fflogo_core.localization.motion import MotionModel
 
@@ -62,6 +62,25 @@ def test_covariance_scales_with_residual_variance() -> None:
     large = _covariance_of(planes, np.random.default_rng(4), 0.04)
     ratio = np.diag(large)[1:3] / np.diag(small)[1:3]
     assert np.allclose(ratio, 16.0, rtol=0.2)  # variance ~ sigma^2
+
+
+def test_the_fitness_profile_raises_the_covariance_along_a_flat_axis_only() -> None:
+    """A pose yawed 90 deg whose fit is the same for any shift along base x (racks along an aisle) and drops 40 % a
+    decimetre across it: the variance along base x (map y here) becomes the largest flat shift squared, across it
+    stays the Hessian's."""
+    pose = xyz_rpy_to_matrix((3.0, 1.0, 0.0), (0.0, 0.0, np.pi / 2))
+    hessian = np.diag([1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])
+
+    def fitness_at(T: np.ndarray) -> float:
+        across = abs(T[0, 3] - pose[0, 3])  # map x = base -y: across the aisle
+        return 0.6 * (1.0 - min(4.0 * across, 1.0))
+
+    out = profile_inflated(hessian, pose, fitness_at, (0.1, 0.2, 0.3), 0.95)
+    assert np.isclose(out[1, 1], 0.09) and np.isclose(out[0, 0], 1e-4) and np.allclose(out[3:, 3:], hessian[3:, 3:])
+    assert np.allclose(profile_inflated(hessian, pose, lambda T: 0.6 * float(np.allclose(T, pose)), (0.1, 0.2), 0.95),
+                       hessian)  # a sharp optimum: unchanged
+    with pytest.raises(ValueError, match="covariance_profile"):
+        LocalizerConfig(covariance_profile_max_shift=-0.1)
 
 
 def test_constant_velocity_prediction() -> None:

@@ -154,6 +154,12 @@ class LocalizerConfig:
     # converges slowly along an aisle under the Tukey kernel; on vga_ware in real time 20 stopped 0.35 m off the pose
     # that 30 reach (fitness 0.52 against 0.67), and that pose was accepted.
     fallback_polish_iterations: int = 40
+    # The published covariance also from the fitness profile (covariance.profile_inflated): the pose shifted along
+    # base x and y by eval_distance, 2 x eval_distance, ... up to this (m), scored on 500 frame points; where a shift
+    # fits >= covariance_profile_ratio of the pose, the variance along that axis is at least that shift squared.
+    # 0 = off (the point-to-plane Hessian covariance alone, which reports centimetres on an aisle of look-alikes).
+    covariance_profile_max_shift: float = 0.0
+    covariance_profile_ratio: float = 0.95
     fallback_radius: float = 1.0
     fallback_max_hypotheses: int = 3
     # 'ff' also ranks the prediction turned in place by multiples of this (deg; 0: off) next to the FF poses.
@@ -280,6 +286,9 @@ class LocalizerConfig:
             raise ValueError(f"global_confirm_frames must be >= 1 (1: off), got {self.global_confirm_frames}")
         if int(self.catch_up_full_frames) < 0:
             raise ValueError(f"catch_up_full_frames must be >= 0, got {self.catch_up_full_frames}")
+        if not float(self.covariance_profile_max_shift) >= 0.0 or not 0.0 < float(self.covariance_profile_ratio) <= 1.0:
+            raise ValueError(f"covariance_profile_max_shift must be >= 0 and covariance_profile_ratio in (0, 1], got "
+                             f"{self.covariance_profile_max_shift}, {self.covariance_profile_ratio}")
         if int(self.fallback_polish_iterations) < 0:
             raise ValueError(f"fallback_polish_iterations must be >= 0 (0: polish_icp_iterations), got "
                              f"{self.fallback_polish_iterations}")

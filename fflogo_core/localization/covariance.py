@@ -56,3 +56,29 @@ def point_to_plane_covariance(
     cov = s2 * (V / np.maximum(ev, eig_floor * ev_max)) @ V.T
     cov = 0.5 * (cov + cov.T)
     return CovarianceResult(cov, H, s2, float(max(ev.min(), 0.0) / ev_max))
+
+
+def profile_inflated(covariance: np.ndarray, pose: np.ndarray, fitness_at, shifts: tuple[float, ...],
+                     ratio: float) -> np.ndarray:
+    """covariance with its translation raised along base x and y where the fit cannot tell shifted poses apart: along
+    each axis, s = the largest shift (m, either sign) whose pose fits at least ratio x the pose's own fitness
+    (fitness_at(T) -> inlier share); the variance along that axis becomes at least s^2. Repeated structure (racks
+    along an aisle) gives each look-alike a sharp optimum, which the Hessian alone reports as centimetres."""
+    f0 = fitness_at(pose)
+    out = np.array(covariance, dtype=np.float64, copy=True)
+    if f0 <= 0.0:
+        return out
+    for axis in (0, 1):
+        step = np.eye(4)
+        flat = 0.0
+        for s in shifts:
+            for sign in (1.0, -1.0):
+                step[axis, 3] = sign * s
+                if fitness_at(pose @ step) >= ratio * f0:
+                    flat = max(flat, s)
+        if flat > 0.0:
+            u = pose[:3, axis]  # the base axis in map coordinates
+            deficit = flat**2 - float(u @ out[:3, :3] @ u)
+            if deficit > 0.0:
+                out[:3, :3] += deficit * np.outer(u, u)
+    return out

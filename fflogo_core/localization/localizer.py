@@ -33,6 +33,7 @@ import numpy as np
 from ..geometry import invert, to_o3d, transform_points
 from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
 from .backend import RegisterFn, default_register_fn
+from .covariance import profile_inflated
 from .config import LocalizerConfig
 from .descriptors import Described, load_or_build, map_viewpoint
 from .ff_engine import FFEngine
@@ -256,7 +257,8 @@ class Localizer:
                 if (anchor := self._live_anchor()) is not None and self._off_dead_reckoning(al.pose, anchor):
                     break
                 # the full path's mode: a fallback's pose keeps the track's velocity (fallback_keeps_velocity)
-                est = self._accept(al, stamp, mode, len(frame.points), {**timings, "catch_up": time.perf_counter() - t0})
+                est = self._accept(al, stamp, mode, len(frame.points), {**timings, "catch_up": time.perf_counter() - t0},
+                                   frame)
                 est.latency = time.perf_counter() - t0
                 out.append(est)
         return out
@@ -287,7 +289,7 @@ class Localizer:
                 self._anchor = anchor
                 self._lost = False
                 self._confirmed = []
-                return self._accept(al, stamp, mode, n_track, timings)
+                return self._accept(al, stamp, mode, n_track, timings, frame)
         if self._lost or prediction is None:
             return self._global(sensor, frame, stamp, prediction, timings)
         al, mode, reason = self._track(sensor, frame, prediction, stamp, timings)
@@ -300,7 +302,7 @@ class Localizer:
         if al is not None:
             if mode != "tracking" and not gate(self._thresholds(*self._jump_limits(stamp)), 1.0, 0.0, al.pose, prediction).accepted:
                 self.motion.reset()  # a spin or jump the model missed: a velocity from it would overshoot the next frame
-            return self._accept(al, stamp, mode, n_track, timings)
+            return self._accept(al, stamp, mode, n_track, timings, frame)
         self._rejections += 1
         if self._rejections >= c.max_consecutive_rejections:
             log.warning("lost after %d rejections in a row (%s); relocalizing", self._rejections, reason)
@@ -576,7 +578,7 @@ class Localizer:
             self.motion.reset()  # a real jump (kidnap, new initial pose): the old velocity means nothing
         for e in self._confirmed[-1:]:  # the velocity from the last frame the confirmed pose was tracked to
             self.motion.update(e.pose, e.stamp)
-        return self._accept(al, stamp, "global", n, timings)
+        return self._accept(al, stamp, "global", n, timings, frame)
 
     def take_confirmed(self) -> list[Estimate]:
         """The poses, now accepted, of the earlier frames that the global pose confirmed by the last frame placed
@@ -667,8 +669,16 @@ class Localizer:
         c = self.cfg
         return GateThresholds(c.min_fitness, c.max_inlier_rmse, jump_t, jump_r, c.max_translation_std)
 
-    def _accept(self, al: Alignment, stamp: float, mode: Mode, n: int, timings: dict[str, float]) -> Estimate:
-        """Record an accepted pose and return its estimate."""
+    def _accept(self, al: Alignment, stamp: float, mode: Mode, n: int, timings: dict[str, float],
+                frame: FramePoints | None = None) -> Estimate:
+        """Record an accepted pose and return its estimate (its covariance raised by the fitness profile of frame
+        when covariance_profile_max_shift is set)."""
+        c = self.cfg
+        if frame is not None and c.covariance_profile_max_shift > 0.0:
+            probe = frame.points[:: max(1, len(frame.points) // 500)]
+            shifts = tuple(np.arange(1, int(c.covariance_profile_max_shift / c.eval_distance + 1e-9) + 1) * c.eval_distance)
+            al = replace(al, covariance=profile_inflated(al.covariance, al.pose, lambda T: self.map.fitness(
+                probe, T, c.eval_distance), shifts, c.covariance_profile_ratio))
         self._localized_once = True
         self._rejections = 0
         self._pending = None
