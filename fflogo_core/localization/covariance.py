@@ -12,6 +12,7 @@ eigenvalues of H, so C is large there; eigenvalues are floored at `eig_floor * m
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,8 +59,8 @@ def point_to_plane_covariance(
     return CovarianceResult(cov, H, s2, float(max(ev.min(), 0.0) / ev_max))
 
 
-def profile_inflated(covariance: np.ndarray, pose: np.ndarray, fitness_at, shifts: tuple[float, ...],
-                     ratio: float) -> np.ndarray:
+def profile_inflated(covariance: np.ndarray, pose: np.ndarray, fitness_at: Callable[[np.ndarray], float],
+                     shifts: tuple[float, ...], ratio: float) -> np.ndarray:
     """covariance with its translation raised along base x and y where the fit cannot tell shifted poses apart: along
     each axis, s = the largest shift (m, either sign) whose pose fits at least ratio x the pose's own fitness
     (fitness_at(T) -> inlier share); the variance along that axis becomes at least s^2. Repeated structure (racks

@@ -688,10 +688,10 @@ class Localizer:
             # place, 0.64 after it, and every frame after a right reacquire failed 0.8 x the old median)
             self._recent_fitness.clear()
         self._recent_fitness.append(al.fitness)
-        self._full_catch_ups = self.cfg.catch_up_full_frames if mode == "global" else max(self._full_catch_ups - 1, 0)
+        self._full_catch_ups = c.catch_up_full_frames if mode == "global" else max(self._full_catch_ups - 1, 0)
         # a fallback corrects the track: the jump from the last pose is its error, and a velocity from it overshoots
         # the frames after it (on vga_ware3 the catch-up slid from 0.24 to 0.47 m off)
-        keep = mode == "fallback" and self.cfg.fallback_keeps_velocity
+        keep = mode == "fallback" and c.fallback_keeps_velocity
         self.motion.update(al.pose, stamp, self._odom, keep_velocity=keep)
         self._last_pose = al.pose.copy()
         self._last_stamp = stamp
