@@ -111,6 +111,8 @@ fflogo_localizer:
       fallback_polish_iterations: 40  # ICP iterations of the fine stage of the fallback's polish (0: polish_icp_iterations)
       covariance_profile_max_shift: 0.0  # published covariance: also raised along base x / y where the pose shifted by up to this (m) still fits covariance_profile_ratio of it (0: the Hessian alone)
       covariance_profile_ratio: 0.95  # published covariance: the share of the pose's fitness a shifted pose must keep to count as indistinguishable
+      covariance_floor_translation: 0.02  # published covariance: std (m) added in quadrature to x, y, z (the stereo's systematic error, which the Hessian cannot show; 0: the Hessian alone)
+      covariance_floor_rotation_deg: 0.5  # published covariance: std (deg) added in quadrature to roll, pitch, yaw
       fallback_radius: 1.0  # LocalizerConfig.fallback_radius (see its comment in fflogo_core)
       fallback_max_hypotheses: 3  # LocalizerConfig.fallback_max_hypotheses (see its comment in fflogo_core)
       fallback_spin_step_deg: 45.0  # fallback 'ff' also tries the prediction turned in place by multiples of this (deg; 0 = off)

@@ -161,6 +161,9 @@ LOCALIZER_PARAMS: dict[str, str] = {
                                     "this (m) still fits covariance_profile_ratio of it (0: the Hessian alone)",
     "covariance_profile_ratio": "published covariance: the share of the pose's fitness a shifted pose must keep to count "
                                 "as indistinguishable",
+    "covariance_floor_translation": "published covariance: std (m) added in quadrature to x, y, z (the stereo's "
+                                    "systematic error, which the Hessian cannot show; 0: the Hessian alone)",
+    "covariance_floor_rotation_deg": "published covariance: std (deg) added in quadrature to roll, pitch, yaw",
     "eval_distance": "inlier distance (m) of the fitness / inlier RMSE gate",
     "min_fitness": "gate: reject a result whose fitness (inlier share at eval_distance) is below this",
     "max_inlier_rmse": "gate: reject a result whose inlier RMSE (m) is above this",

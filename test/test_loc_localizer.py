@@ -217,6 +217,22 @@ def test_the_fitness_profile_only_widens_the_published_covariance(localizer_fact
     assert min(grown) >= -1e-12 and max(grown) > 0.0, grown
 
 
+def test_the_covariance_floor_widens_the_published_covariance_and_not_the_gate(localizer_factory,
+                                                                             scene: SyntheticScene) -> None:
+    """covariance_floor_* adds its variances to the published covariance and changes no pose: the degeneracy gate
+    (max_translation_std 1.5 cm, below the 2 cm floor) still judges the Hessian covariance, so every frame passes."""
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 5, 0.0)
+    raw, floored = (_run(localizer_factory(covariance_floor_translation=t, covariance_floor_rotation_deg=d,
+                                           max_translation_std=0.015), scene, poses) for t, d in ((0.0, 0.0), (0.02, 0.5)))
+    pairs = [(a, b) for (a, _, _), (b, _, _) in zip(raw, floored)]
+    assert sum(a.accepted for a, _ in pairs) >= 3
+    assert all(a.status == b.status and (not a.accepted or np.allclose(a.pose, b.pose)) for a, b in pairs)
+    floor = np.diag([0.02**2] * 3 + [np.radians(0.5) ** 2] * 3)
+    assert all(np.allclose(b.covariance - a.covariance, floor) for a, b in pairs if a.accepted)
+    with pytest.raises(ValueError, match="covariance_floor"):
+        localizer_factory(covariance_floor_translation=-0.01)
+
+
 def _placed_then_dropped(loc: Localizer, scene: SyntheticScene):
     """loc placed by the first of 8 frames it accepts; (loc, the later poses, their frames for catch_up, the rng)."""
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 8, 0.0)

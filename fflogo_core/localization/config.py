@@ -160,6 +160,13 @@ class LocalizerConfig:
     # 0 = off (the point-to-plane Hessian covariance alone, which reports centimetres on an aisle of look-alikes).
     covariance_profile_max_shift: float = 0.0
     covariance_profile_ratio: float = 0.95
+    # A floor (std, added in quadrature to the diagonal) on the published covariance: the error every residual shares
+    # (the stereo's systematic depth error, the map's sampling), which the point-to-plane Hessian cannot show. On
+    # matcher stereo the Hessian says 3-6 mm where poses are 1.5-2 cm off, and 5-16 % of poses lie inside its 95 %
+    # ellipse; these floors are the smallest (0.5 cm / 0.25 deg steps) that put >= 95 % of xy errors and yaw errors
+    # inside on three calibration drives (BENCHMARKS.md, "An honest covariance"). Gates use the Hessian covariance.
+    covariance_floor_translation: float = 0.02
+    covariance_floor_rotation_deg: float = 0.5
     fallback_radius: float = 1.0
     fallback_max_hypotheses: int = 3
     # 'ff' also ranks the prediction turned in place by multiples of this (deg; 0: off) next to the FF poses.
@@ -289,6 +296,9 @@ class LocalizerConfig:
         if not float(self.covariance_profile_max_shift) >= 0.0 or not 0.0 < float(self.covariance_profile_ratio) <= 1.0:
             raise ValueError(f"covariance_profile_max_shift must be >= 0 and covariance_profile_ratio in (0, 1], got "
                              f"{self.covariance_profile_max_shift}, {self.covariance_profile_ratio}")
+        if not float(self.covariance_floor_translation) >= 0.0 or not float(self.covariance_floor_rotation_deg) >= 0.0:
+            raise ValueError(f"covariance_floor_translation and covariance_floor_rotation_deg must be >= 0, got "
+                             f"{self.covariance_floor_translation}, {self.covariance_floor_rotation_deg}")
         if int(self.fallback_polish_iterations) < 0:
             raise ValueError(f"fallback_polish_iterations must be >= 0 (0: polish_icp_iterations), got "
                              f"{self.fallback_polish_iterations}")

@@ -9,6 +9,8 @@ weighted residual variance s^2 = sum w_i r_i^2 / (N - 6), the covariance is  C =
 (x, y, z, roll, pitch, yaw) as in ROS PoseWithCovariance (rotations about the map's fixed x, y, z axes).
 Directions the geometry does not constrain (a corridor's axis, a single plane's in-plane motion) have tiny
 eigenvalues of H, so C is large there; eigenvalues are floored at `eig_floor * max eigenvalue` so C stays finite.
+C treats every residual as independent noise, so it leaves out what all of them share (a stereo's systematic error):
+`with_floor` adds that as a floor before the covariance is published.
 """
 from __future__ import annotations
 
@@ -83,3 +85,9 @@ def profile_inflated(covariance: np.ndarray, pose: np.ndarray, fitness_at: Calla
             if deficit > 0.0:
                 out[:3, :3] += deficit * np.outer(u, u)
     return out
+
+
+def with_floor(covariance: np.ndarray, translation_std: float, rotation_std_rad: float) -> np.ndarray:
+    """covariance plus translation_std^2 on the x, y, z variances and rotation_std_rad^2 on roll, pitch, yaw."""
+    floor = np.r_[np.full(3, float(translation_std) ** 2), np.full(3, float(rotation_std_rad) ** 2)]
+    return np.asarray(covariance, dtype=np.float64) + np.diag(floor)

@@ -33,7 +33,7 @@ import numpy as np
 from ..geometry import invert, to_o3d, transform_points
 from .alignment import Alignment, FramePoints, footprint, frame_points, icp_point_to_plane, score
 from .backend import RegisterFn, default_register_fn
-from .covariance import profile_inflated
+from .covariance import profile_inflated, with_floor
 from .config import LocalizerConfig
 from .descriptors import Described, load_or_build, map_viewpoint
 from .ff_engine import FFEngine
@@ -698,10 +698,11 @@ class Localizer:
         self._last_covariance = al.covariance
         return self._estimate(al, stamp, mode, n, timings)
 
-    @staticmethod
-    def _estimate(al: Alignment, stamp: float, mode: Mode, n: int, timings: dict[str, float] | None = None) -> Estimate:
-        """The accepted estimate of al."""
-        return Estimate(stamp, al.pose.copy(), al.covariance, "tracking", mode, al.fitness, al.inlier_rmse, 0.0, "", n, timings or {})
+    def _estimate(self, al: Alignment, stamp: float, mode: Mode, n: int, timings: dict[str, float] | None = None) -> Estimate:
+        """The accepted estimate of al, its covariance with the configured floor (covariance_floor_*)."""
+        c = self.cfg
+        cov = with_floor(al.covariance, c.covariance_floor_translation, np.radians(c.covariance_floor_rotation_deg))
+        return Estimate(stamp, al.pose.copy(), cov, "tracking", mode, al.fitness, al.inlier_rmse, 0.0, "", n, timings or {})
 
     def _reject(self, stamp: float, prediction: np.ndarray | None, mode: Mode, reason: str, n: int,
                 timings: dict[str, float]) -> Estimate:
