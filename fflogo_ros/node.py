@@ -37,6 +37,7 @@ from fflogo_core.geometry import invert, to_o3d, transform_points
 from fflogo_core.io import read_cloud
 from fflogo_core.localization import Estimate, Localizer
 from fflogo_core.localization.descriptors import cache_path_for
+from fflogo_core.localization.localizer import catch_up_subset
 
 from . import diagnostics as diag
 from . import tf as tf_out
@@ -442,7 +443,8 @@ class LocalizerRuntime:
         if int(s["catch_up_tracking_frames"]) > 0 and self._last_accepted and self.localizer.state == "tracking" \
                 and self._last_frame_stamp is not None:
             try:  # the frames dropped while the last (accepted) frame was registered, oldest first, before this one
-                self._catch_up(self._last_frame_stamp, rounds=1, before=stamp, limit=int(s["catch_up_tracking_frames"]))
+                self._catch_up(self._last_frame_stamp, rounds=1, before=stamp, limit=int(s["catch_up_tracking_frames"]),
+                               spread=bool(s["catch_up_tracking_spread"]))
             except Exception as exc:  # noqa: BLE001 - only the catch-up is lost; this frame is still handled
                 self.get_logger().error(f"catch-up failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                                         throttle_duration_sec=5.0)
@@ -508,9 +510,10 @@ class LocalizerRuntime:
                 pass
             after = stamp_to_sec(m.header.stamp)
 
-    def _catch_up(self, after: float, rounds: int = 5, before: float | None = None, limit: int | None = None) -> None:
+    def _catch_up(self, after: float, rounds: int = 5, before: float | None = None, limit: int | None = None,
+                  spread: bool = True) -> None:
         """Track through the dropped frames newer than `after` (and older than `before`, which stay in the backlog;
-        the newest `limit` of them), oldest first: the motion between two frames is what ICP from the prediction
+        `limit` of them, spread from the oldest to the newest or the newest: localizer.catch_up_subset), oldest first: the motion between two frames is what ICP from the prediction
         bridges. Publishes their poses (an unconfirmed pose's once confirmed), in rounds while frames keep being
         dropped meanwhile."""
         for _ in range(rounds):
@@ -521,7 +524,7 @@ class LocalizerRuntime:
                 self._backlog.clear()
                 self._backlog.extend(later)
             if limit is not None:
-                items = items[-limit:] if limit > 0 else []
+                items = [items[i] for i in catch_up_subset(len(items), limit, spread)]
             if not items:
                 return
             frames, msgs, last = [], [], after

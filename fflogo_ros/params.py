@@ -61,6 +61,10 @@ NODE_PARAMS: tuple[Param, ...] = (
           "tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: "
           "they stay unposed. 6 covers a 0.3-0.4 s fallback at 10-15 Hz (3 left 52-72 % posed on a warehouse drive, 6 "
           "70.5-85.5 %)"),
+    Param("catch_up_tracking_spread", True,
+          "when more frames were dropped than catch_up_tracking_frames, those tracked are spread evenly from the oldest "
+          "to the newest, so each ICP step stays short; false: the newest ones (the first step from the last pose can "
+          "then be seconds long)"),
     Param("confirm_next_dropped", True,
           "a whole-map search's pose that waits for confirmation is confirmed by searching the oldest frame dropped "
           "during that search, at once, before the track through the rest (a kidnap's pose is published about one "

@@ -1,7 +1,8 @@
 """A real-time run's frame order, replayed in lockstep: the frames the node processed live (a run's `frames.csv` from
 `fflogo replay --rate 1`) go through `Localizer.process`, the frames between two of them through `Localizer.catch_up`
 as the node offers them (all of them after a global pose, accepted or waiting for confirmation; the newest
-catch_up_tracking_frames after an accepted tracked frame; none after a rejected one), so that what the node met in
+catch_up_tracking_frames after an accepted tracked frame, spread from the oldest to the newest as the node's
+catch_up_tracking_spread does; none after a rejected one), so that what the node met in
 real time can be studied frame by frame without the clock (a check of a run, not a benchmark: each frame's latency
 is no longer the node's). Rows published but without diagnostics (their message was lost) cannot be told live or
 caught up; they are treated as dropped, and listed.
@@ -22,7 +23,7 @@ import numpy as np
 from fflogo_core.geometry import registration_errors
 from fflogo_core.localization.bench import parse_variant, read_drive
 from fflogo_core.localization.config import LocalizerConfig
-from fflogo_core.localization.localizer import Localizer
+from fflogo_core.localization.localizer import Localizer, catch_up_subset
 
 LIVE_MODES = ("tracking", "fallback", "global")
 CATCH_UP_TRACKING_FRAMES = 6  # the node's catch_up_tracking_frames default
@@ -46,6 +47,8 @@ def main() -> None:
     ap.add_argument("run", type=Path, help="the output folder of `fflogo replay --rate 1` on that drive")
     ap.add_argument("--show", type=int, nargs=2, default=(0, -1), metavar=("FIRST", "LAST"), help="frames to print")
     ap.add_argument("--set", default="", metavar="FIELD=VALUE[,FIELD=VALUE]")
+    ap.add_argument("--newest", dest="spread", action="store_false",
+                    help="catch up the newest dropped frames (the node's catch_up_tracking_spread false)")
     args = ap.parse_args()
     drive = read_drive(args.bag)
     loc = Localizer(drive.map_points, LocalizerConfig(T_base_sensor=drive.T_base_sensor, **parse_variant(f"run:{args.set}")[1]))
@@ -75,7 +78,7 @@ def main() -> None:
         if dropped and prior.mode == "global" and (prior.accepted or loc.confirming):
             offered = dropped  # the node catches up every frame dropped during a search
         elif dropped and prior.accepted and loc.state == "tracking":
-            offered = dropped[-CATCH_UP_TRACKING_FRAMES:]
+            offered = [dropped[k] for k in catch_up_subset(len(dropped), CATCH_UP_TRACKING_FRAMES, args.spread)]
         else:
             offered = []
         for est in loc.catch_up(offered) if offered else []:

@@ -72,6 +72,19 @@ class Estimate:
         return self.status == "tracking"
 
 
+def catch_up_subset(n: int, limit: int, spread: bool = True) -> list[int]:
+    """Indices (ascending) of at most limit of n dropped frames (oldest first) to catch up: spread evenly between the
+    last pose (index -1) and the next live frame (index n), so that no ICP step is longer than about
+    (n + 1) / (limit + 1) frame periods; or the newest limit. All when n <= limit, none when limit <= 0."""
+    if limit <= 0 or n <= 0:
+        return []
+    if n <= limit:
+        return list(range(n))
+    if not spread:
+        return list(range(n - limit, n))
+    return [int(np.floor(-1.0 + (n + 1) * j / (limit + 1) + 0.5)) for j in range(1, limit + 1)]
+
+
 def decimation(height: int, width: int, max_pixels: int) -> int:
     """The smallest k for which every k-th row and column of an organised height x width frame is at most max_pixels
     pixels (1 when max_pixels <= 0 or the frame is one row: unorganised)."""
