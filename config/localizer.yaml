@@ -21,8 +21,8 @@ fflogo_localizer:
       depth: 3  # input queue depth (keep last): 3 holds the clouds that arrive while the executor is busy (1 lost 13-38 % of 720p clouds from a publisher with Fast DDS's default socket buffers); the worker queue takes it from there
     worker_queue_depth: 2  # clouds waiting for the worker at most; the oldest is dropped beyond (counted). 2 absorbs one frame slower than the frame interval without a drop, at one frame of extra latency; 1 always takes the newest
     catch_up_frames: 30  # dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up
-    catch_up_tracking_frames: 6  # while tracking, the frames dropped while the last frame was registered (the newest this many of them) are tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: they stay unposed. 6 covers a 0.3-0.4 s fallback at 10-15 Hz (3 left 52-72 % posed on a warehouse drive, 6 70.5-85.5 %)
-    catch_up_tracking_spread: true  # when more frames were dropped than catch_up_tracking_frames, those tracked are spread evenly from the oldest to the newest, so each ICP step stays short; false: the newest ones (the first step from the last pose can then be seconds long)
+    catch_up_tracking_frames: 6  # while tracking, at most this many of the frames dropped while the last frame was registered are tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: they stay unposed. 6 covers a 0.3-0.4 s fallback at 10-15 Hz (3 left 52-72 % posed on a warehouse drive, 6 70.5-85.5 %)
+    catch_up_tracking_spread: true  # when more frames were dropped than catch_up_tracking_frames, those tracked are spread evenly between the last pose and the next frame, so each ICP step stays short; false: the newest ones (the first step from the last pose can then be seconds long)
     confirm_next_dropped: true  # a whole-map search's pose that waits for confirmation is confirmed by searching the oldest frame dropped during that search, at once, before the track through the rest (a kidnap's pose is published about one search sooner); false: tracked through the dropped frames and confirmed by the newest frame's search
     map_descriptor_cache: true  # cache the map's FF descriptors beside the map (<map_path>.ffdesc.npz, rebuilt when the map or the descriptor settings change); false computes them at every start
     odom_frame: "odom"  # odometry frame: the parent of base_frame in the robot's odometry (TF / nav_msgs/Odometry)
@@ -42,7 +42,7 @@ fflogo_localizer:
       reset_after: 5.0  # a cloud stamped more than this many s before the last one restarts the localization (a replayed or restarted source); a smaller step back is dropped ('out_of_order')
     topics:
       pose: "/fflogo/pose"  # output geometry_msgs/PoseStamped: pose of base_frame in map_frame
-      pose_with_covariance: "/fflogo/pose_with_covariance"  # output geometry_msgs/PoseWithCovarianceStamped (covariance from the point-to-plane normal equations)
+      pose_with_covariance: "/fflogo/pose_with_covariance"  # output geometry_msgs/PoseWithCovarianceStamped (covariance from the point-to-plane normal equations, plus localizer.covariance_floor_*)
       map: "/fflogo/map"  # latched map sensor_msgs/PointCloud2 (reliable, transient local)
       diagnostics: "/diagnostics"  # diagnostic_msgs/DiagnosticArray: status, scores, counters
       initialpose: "/initialpose"  # input geometry_msgs/PoseWithCovarianceStamped (e.g. RViz)

@@ -1173,7 +1173,8 @@ class Fuzzer:
                  sum(s.size for s in coverage + main), sum(s.size for s in coverage), sum(s.size for s in main),
                  cfg.seed, domain, " ".join(cmd))
         ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        # not sys.argv: the node's `-p NAME:=VALUE` overrides there would read as (deprecated) remap rules of this process
+        rclpy.init(args=sys.argv[:1], context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
         self.probe = Probe(ctx, settings["topics"])
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(self.probe)

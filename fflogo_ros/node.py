@@ -513,9 +513,10 @@ class LocalizerRuntime:
     def _catch_up(self, after: float, rounds: int = 5, before: float | None = None, limit: int | None = None,
                   spread: bool = True) -> None:
         """Track through the dropped frames newer than `after` (and older than `before`, which stay in the backlog;
-        `limit` of them, spread from the oldest to the newest or the newest: localizer.catch_up_subset), oldest first: the motion between two frames is what ICP from the prediction
-        bridges. Publishes their poses (an unconfirmed pose's once confirmed), in rounds while frames keep being
-        dropped meanwhile."""
+        at most `limit` of them: spread between the last pose and the next frame, or the newest, as
+        localizer.catch_up_subset picks them among those with a usable stamp), oldest first: the motion between two
+        frames is what ICP from the prediction bridges. Publishes their poses (an unconfirmed pose's once confirmed),
+        in rounds while frames keep being dropped meanwhile."""
         for _ in range(rounds):
             with self._backlog_lock:
                 items = [m for m in self._backlog if stamp_to_sec(m.header.stamp) > after]
@@ -523,19 +524,24 @@ class LocalizerRuntime:
                 items = [m for m in items if before is None or stamp_to_sec(m.header.stamp) < before]
                 self._backlog.clear()
                 self._backlog.extend(later)
-            if limit is not None:
-                items = [items[i] for i in catch_up_subset(len(items), limit, spread)]
-            if not items:
+            usable, last = [], after
+            for m in items:  # the same checks as a frame the worker takes (stamps first: the track must stay monotonic)
+                try:
+                    if self._stamp_verdict(m.header.stamp, last) != CLOCK_RESET:
+                        usable.append(m)
+                        last = stamp_to_sec(m.header.stamp)
+                except MalformedCloud:
+                    continue  # already counted as dropped
+            if limit is not None:  # picked among the usable stamps, so a skipped frame leaves no double gap
+                usable = [usable[i] for i in catch_up_subset(len(usable), limit, spread)]
+            if not usable:
                 return
-            frames, msgs, last = [], [], after
-            for m in items:
-                try:  # the same checks as a frame the worker takes (stamps first: the track must stay monotonic)
-                    if self._stamp_verdict(m.header.stamp, last) == CLOCK_RESET:
-                        continue
+            frames, msgs = [], []
+            for m in usable:
+                try:
                     t = stamp_to_sec(m.header.stamp)
                     frames.append((self._sensor_points(m), t, self._odometry_at(t)))
                     msgs.append(m)
-                    last = t
                 except MalformedCloud:
                     continue  # already counted as dropped; a malformed frame adds nothing to a catch-up
             if self.localizer.confirming:  # tracks the unconfirmed global pose; published once confirmed

@@ -57,14 +57,14 @@ NODE_PARAMS: tuple[Param, ...] = (
           "dropped clouds kept (newest) to track through after a global search, so the track resumes on the newest "
           "frame (point-to-plane ICP from the prediction, oldest first); 0 disables the catch-up"),
     Param("catch_up_tracking_frames", 6,
-          "while tracking, the frames dropped while the last frame was registered (the newest this many of them) are "
+          "while tracking, at most this many of the frames dropped while the last frame was registered are "
           "tracked before the next one (point-to-plane ICP from the prediction, oldest first, poses published); 0: "
           "they stay unposed. 6 covers a 0.3-0.4 s fallback at 10-15 Hz (3 left 52-72 % posed on a warehouse drive, 6 "
           "70.5-85.5 %)"),
     Param("catch_up_tracking_spread", True,
-          "when more frames were dropped than catch_up_tracking_frames, those tracked are spread evenly from the oldest "
-          "to the newest, so each ICP step stays short; false: the newest ones (the first step from the last pose can "
-          "then be seconds long)"),
+          "when more frames were dropped than catch_up_tracking_frames, those tracked are spread evenly between the "
+          "last pose and the next frame, so each ICP step stays short; false: the newest ones (the first step from the "
+          "last pose can then be seconds long)"),
     Param("confirm_next_dropped", True,
           "a whole-map search's pose that waits for confirmation is confirmed by searching the oldest frame dropped "
           "during that search, at once, before the track through the rest (a kidnap's pose is published about one "
@@ -98,7 +98,8 @@ NODE_PARAMS: tuple[Param, ...] = (
           "restarted source); a smaller step back is dropped ('out_of_order')"),
     Param("topics.pose", "/fflogo/pose", "output geometry_msgs/PoseStamped: pose of base_frame in map_frame"),
     Param("topics.pose_with_covariance", "/fflogo/pose_with_covariance",
-          "output geometry_msgs/PoseWithCovarianceStamped (covariance from the point-to-plane normal equations)"),
+          "output geometry_msgs/PoseWithCovarianceStamped (covariance from the point-to-plane normal equations, plus "
+          "localizer.covariance_floor_*)"),
     Param("topics.map", "/fflogo/map", "latched map sensor_msgs/PointCloud2 (reliable, transient local)"),
     Param("topics.diagnostics", "/diagnostics", "diagnostic_msgs/DiagnosticArray: status, scores, counters"),
     Param("topics.initialpose", "/initialpose", "input geometry_msgs/PoseWithCovarianceStamped (e.g. RViz)"),

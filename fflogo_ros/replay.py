@@ -367,7 +367,8 @@ def run_replay(opts: ReplayOptions) -> ReplayResult:
     cmd = _node_command(opts, drive, params, gt)
     log.info("replay %s (%d GT poses), domain %d: %s", drive.bag, len(gt), domain, " ".join(cmd))
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    # not sys.argv: the node's `-p NAME:=VALUE` overrides there would read as (deprecated) remap rules of this process
+    rclpy.init(args=sys.argv[:1], context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
     odometry = opts.odometry and bagio.ODOM_TOPIC in bagio.topics_in(drive.bag)
     rec = Recorder(ctx, topics, opts.publish_reliability, odometry)
     executor = SingleThreadedExecutor(context=ctx)

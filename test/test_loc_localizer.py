@@ -204,11 +204,12 @@ def test_after_a_reacquire_the_track_goes_on_where_the_scene_fits_less(localizer
 
 
 def test_the_fitness_profile_only_widens_the_published_covariance(localizer_factory, scene: SyntheticScene) -> None:
-    """covariance_profile_max_shift changes the covariances, never the poses; off, the Hessian covariance alone. In
+    """covariance_profile_max_shift changes the covariances, never the poses; off (floors off too), the Hessian. In
     this room a shift of 0.1 m loses more than 5 % of the fit (nothing widens at the default ratio 0.95); at 0.5 the
     profile is flat enough to widen them."""
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 5, 0.0)
-    off, on, sharp = (_run(localizer_factory(covariance_profile_max_shift=s, covariance_profile_ratio=r), scene, poses)
+    off, on, sharp = (_run(localizer_factory(covariance_profile_max_shift=s, covariance_profile_ratio=r,
+                                             covariance_floor_translation=0.0, covariance_floor_rotation_deg=0.0), scene, poses)
                       for s, r in ((0.0, 0.95), (0.3, 0.5), (0.3, 0.95)))
     assert all(np.allclose(a.covariance, b.covariance) for (a, _, _), (b, _, _) in zip(off, sharp))
     pairs = [(a, b) for (a, _, _), (b, _, _) in zip(off, on) if a.accepted]

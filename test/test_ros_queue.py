@@ -12,6 +12,7 @@ import numpy as np
 from fflogo_ros.diagnostics import FrameStats
 from fflogo_core.localization.localizer import catch_up_subset
 from fflogo_ros.node import FrameQueue, LocalizerRuntime
+from fflogo_ros.pointcloud import MalformedCloud
 
 
 def test_queue_drops_and_returns_the_oldest_beyond_its_depth() -> None:
@@ -108,12 +109,22 @@ def test_tracking_catches_up_the_frames_before_the_next_one_and_keeps_the_newer(
     assert [m.header.stamp.sec for m in rt._backlog] == [5, 6]  # for the frame after this one
 
 
-def test_tracking_catch_up_takes_limit_frames_spread_from_the_oldest_to_the_newest_or_the_newest() -> None:
+def test_tracking_catch_up_spreads_its_frames_over_the_gap_or_takes_the_newest() -> None:
     rt = _tracking_runtime(tuple(range(1, 12)))  # 11 dropped after the last pose (0.5), the next frame at 12
     rt._catch_up(0.5, rounds=1, before=12.0, limit=3)
     assert rt.localizer.seen == [[3.0, 6.0, 9.0]] and rt.published == [3, 6, 9] and len(rt._backlog) == 0
     assert catch_up_subset(10, 6) == [1, 2, 4, 5, 7, 8] and catch_up_subset(4, 6) == [0, 1, 2, 3]
     assert catch_up_subset(10, 1) == [5] and catch_up_subset(10, 0) == [] and catch_up_subset(0, 3) == []
+    rt = _tracking_runtime(tuple(range(1, 12)))  # frame 3's stamp is bad: the 3 are spread over the 10 others
+
+    def verdict(stamp, last):
+        if stamp.sec == 3:
+            raise MalformedCloud("out_of_order", "stamp 3 is older than the last frame")
+        return "ok"
+
+    rt._stamp_verdict = verdict
+    rt._catch_up(0.5, rounds=1, before=12.0, limit=3)
+    assert rt.localizer.seen == [[4.0, 7.0, 9.0]]
     rt = _tracking_runtime((1, 2, 3, 4))
     rt._catch_up(0.5, rounds=1, before=5.0, limit=2, spread=False)
     assert rt.localizer.seen == [[3.0, 4.0]] and len(rt._backlog) == 0

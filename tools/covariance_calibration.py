@@ -31,7 +31,7 @@ def errors(bag: str, shift: float) -> list[tuple[np.ndarray, float, np.ndarray]]
     for (stamp, _), est in zip(drive.frames, run_localizer(drive, cfg)):
         truth = drive.truth.get(round(stamp, 6))
         if est.accepted and truth is not None:
-            yaw = Rotation.from_matrix(truth[:3, :3].T @ est.pose[:3, :3]).as_rotvec()[2]
+            yaw = Rotation.from_matrix(est.pose[:3, :3] @ truth[:3, :3].T).as_rotvec()[2]  # about the map's z
             out.append((est.pose[:3, 3] - truth[:3, 3], float(yaw), est.covariance))
     return out
 
@@ -48,6 +48,8 @@ def coverage(rows: list[tuple[np.ndarray, float, np.ndarray]], floor_m: float, f
 
 def line(label: str, a: np.ndarray) -> str:
     """One printed row of coverage() figures."""
+    if not len(a):
+        return f"{label}: no accepted frame with a ground truth"
     far = a[:, 3] > 0.1
     return (f"{label}: {len(a)} accepted; xy inside 95 % {a[:, 0].mean():.1%}, yaw inside 95 % {a[:, 1].mean():.1%}; "
             f"std median {np.median(a[:, 2]):.4f} m; > 0.1 m off {int(far.sum())}, of them std >= 0.1 m "

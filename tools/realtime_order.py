@@ -1,8 +1,8 @@
 """A real-time run's frame order, replayed in lockstep: the frames the node processed live (a run's `frames.csv` from
 `fflogo replay --rate 1`) go through `Localizer.process`, the frames between two of them through `Localizer.catch_up`
-as the node offers them (all of them after a global pose, accepted or waiting for confirmation; the newest
-catch_up_tracking_frames after an accepted tracked frame, spread from the oldest to the newest as the node's
-catch_up_tracking_spread does; none after a rejected one), so that what the node met in
+as the node offers them (all of them after a global pose, accepted or waiting for confirmation; after an accepted
+tracked frame catch_up_tracking_frames of the newest catch_up_frames, spread between the last pose and the next frame
+as the node's catch_up_tracking_spread does; none after a rejected one), so that what the node met in
 real time can be studied frame by frame without the clock (a check of a run, not a benchmark: each frame's latency
 is no longer the node's). Rows published but without diagnostics (their message was lost) cannot be told live or
 caught up; they are treated as dropped, and listed.
@@ -24,9 +24,12 @@ from fflogo_core.geometry import registration_errors
 from fflogo_core.localization.bench import parse_variant, read_drive
 from fflogo_core.localization.config import LocalizerConfig
 from fflogo_core.localization.localizer import Localizer, catch_up_subset
+from fflogo_ros.params import NODE_PARAMS
 
 LIVE_MODES = ("tracking", "fallback", "global")
-CATCH_UP_TRACKING_FRAMES = 6  # the node's catch_up_tracking_frames default
+_DEFAULTS = {p.name: p.default for p in NODE_PARAMS}
+CATCH_UP_FRAMES = int(_DEFAULTS["catch_up_frames"])  # the node's backlog: the newest this many dropped frames
+CATCH_UP_TRACKING_FRAMES = int(_DEFAULTS["catch_up_tracking_frames"])
 
 
 def live_frames(run: Path) -> tuple[list[int], list[int]]:
@@ -74,7 +77,7 @@ def main() -> None:
         print(f"published without diagnostics (taken as dropped): {unknown}")
     previous, prior = None, None
     for i in live:
-        dropped = [frame(j) for j in range(previous + 1, i)] if previous is not None else []
+        dropped = [frame(j) for j in range(previous + 1, i)][-CATCH_UP_FRAMES:] if previous is not None else []
         if dropped and prior.mode == "global" and (prior.accepted or loc.confirming):
             offered = dropped  # the node catches up every frame dropped during a search
         elif dropped and prior.accepted and loc.state == "tracking":

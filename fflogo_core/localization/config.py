@@ -162,9 +162,10 @@ class LocalizerConfig:
     covariance_profile_ratio: float = 0.95
     # A floor (std, added in quadrature to the diagonal) on the published covariance: the error every residual shares
     # (the stereo's systematic depth error, the map's sampling), which the point-to-plane Hessian cannot show. On
-    # matcher stereo the Hessian says 3-6 mm where poses are 1.5-2 cm off, and 5-16 % of poses lie inside its 95 %
+    # matcher stereo the Hessian says 3-4.5 mm where poses are 1.5-2 cm off, and 1.5-16 % of poses lie inside its 95 %
     # ellipse; these floors are the smallest (0.5 cm / 0.25 deg steps) that put >= 95 % of xy errors and yaw errors
-    # inside on three calibration drives (BENCHMARKS.md, "An honest covariance"). Gates use the Hessian covariance.
+    # inside on three calibration drives (BENCHMARKS.md, "An honest covariance"); z, roll and pitch get them too,
+    # uncalibrated. Gates use the Hessian covariance.
     covariance_floor_translation: float = 0.02
     covariance_floor_rotation_deg: float = 0.5
     fallback_radius: float = 1.0

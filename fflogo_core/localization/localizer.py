@@ -711,7 +711,8 @@ class Localizer:
         self._last_covariance = al.covariance
         return self._estimate(al, stamp, mode, n, timings)
 
-    def _estimate(self, al: Alignment, stamp: float, mode: Mode, n: int, timings: dict[str, float] | None = None) -> Estimate:
+    def _estimate(self, al: Alignment, stamp: float, mode: Mode, n: int,
+                  timings: dict[str, float] | None = None) -> Estimate:
         """The accepted estimate of al, its covariance with the configured floor (covariance_floor_*)."""
         c = self.cfg
         cov = with_floor(al.covariance, c.covariance_floor_translation, np.radians(c.covariance_floor_rotation_deg))
