@@ -109,6 +109,7 @@ fflogo_localizer:
       same_pose_translation: 0.05  # LocalizerConfig.same_pose_translation (see its comment in fflogo_core)
       same_pose_rotation_deg: 1.0  # LocalizerConfig.same_pose_rotation_deg (see its comment in fflogo_core)
       fallback_keeps_velocity: true  # LocalizerConfig.fallback_keeps_velocity (see its comment in fflogo_core)
+      catch_up_jump_velocity: true  # after a fallback that kept the track's velocity, a catch-up frame ICP cannot place is tried at the velocity of the fallback's correction too (a turn the model missed)
       fallback_polish_iterations: 40  # ICP iterations of the fine stage of the fallback's polish (0: polish_icp_iterations)
       covariance_profile_max_shift: 0.0  # published covariance: also raised along base x / y where the pose shifted by up to this (m) still fits covariance_profile_ratio of it (0: the Hessian alone)
       covariance_profile_ratio: 0.95  # published covariance: the share of the pose's fitness a shifted pose must keep to count as indistinguishable

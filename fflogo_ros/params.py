@@ -166,6 +166,8 @@ LOCALIZER_PARAMS: dict[str, str] = {
                                     "this (m) still fits covariance_profile_ratio of it (0: the Hessian alone)",
     "covariance_profile_ratio": "published covariance: the share of the pose's fitness a shifted pose must keep to count "
                                 "as indistinguishable",
+    "catch_up_jump_velocity": "after a fallback that kept the track's velocity, a catch-up frame ICP cannot place is "
+                              "tried at the velocity of the fallback's correction too (a turn the model missed)",
     "covariance_floor_translation": "published covariance: std (m) added in quadrature to x, y, z (the stereo's "
                                     "systematic error, which the Hessian cannot show; 0: the Hessian alone)",
     "covariance_floor_rotation_deg": "published covariance: std (deg) added in quadrature to roll, pitch, yaw",

@@ -234,6 +234,35 @@ def test_the_covariance_floor_widens_the_published_covariance_and_not_the_gate(l
         localizer_factory(covariance_floor_translation=-0.01)
 
 
+def test_a_catch_up_after_a_fallback_follows_a_turn_the_kept_velocity_misses(localizer_factory,
+                                                                            scene: SyntheticScene) -> None:
+    """Tracked driving straight, then a fallback places a frame 0.1 s on, already turned 6 deg in place: the track
+    keeps its straight velocity (fallback_keeps_velocity), but the robot goes on turning at 60 deg/s. The frames
+    dropped meanwhile, 0.2 s apart (12 deg each), are caught up at the velocity of the fallback's correction; with
+    catch_up_jump_velocity off ICP from the straight prediction does not place the first one."""
+    from fflogo_core.localization.alignment import score  # noqa: PLC0415
+
+    rate = np.radians(60.0)
+    results = {}
+    for flag in (True, False):
+        loc = localizer_factory(catch_up_jump_velocity=flag)
+        straight = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 6, 0.0, v=0.3, w=0.0)
+        out = _run(loc, scene, straight)
+        assert out[-1][0].accepted and out[-1][0].mode == "tracking", out[-1][0].reason
+        t5, T5 = straight[-1]
+        turned = T5 @ xyz_rpy_to_matrix((0.0, 0.0, 0.0), (0.0, 0.0, 0.1 * rate))
+        rng = np.random.default_rng(8)
+        frame = loc._frame(loc._valid(scene.frame(turned, rng)))
+        loc._accept(score(loc.map, frame, turned, loc.cfg.eval_distance), t5 + 0.1, "fallback", len(frame.points), {},
+                    frame)  # the fallback's pose, as _track accepts it
+        later = [(t5 + 0.1 + 0.2 * k, turned @ xyz_rpy_to_matrix((0.0, 0.0, 0.0), (0.0, 0.0, 0.2 * k * rate)))
+                 for k in (1, 2)]
+        ests = loc.catch_up([(scene.frame(T, rng), t, None) for t, T in later])
+        results[flag] = [registration_errors(e.pose, T) for e, (_, T) in zip(ests, later)]
+    assert len(results[True]) == 2 and all(re < 1.0 and te < 0.05 for re, te in results[True]), results
+    assert not results[False], results
+
+
 def _placed_then_dropped(loc: Localizer, scene: SyntheticScene):
     """loc placed by the first of 8 frames it accepts; (loc, the later poses, their frames for catch_up, the rng)."""
     poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 8, 0.0)

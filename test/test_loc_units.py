@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fflogo_core.geometry import xyz_rpy_to_matrix
+from fflogo_core.geometry import invert, xyz_rpy_to_matrix
 from fflogo_core.localization.config import LocalizerConfig
 from fflogo_core.localization.covariance import point_to_plane_covariance, profile_inflated
 from fflogo_core.localization.gating import GateThresholds, gate, pose_jump
@@ -109,6 +109,11 @@ def test_a_corrected_pose_keeps_the_velocity_the_track_had() -> None:
         model.update(fix @ step @ step, 0.2, keep_velocity=keep)
         dt, _ = pose_jump(model.predict(0.3), expected)
         assert dt < 1e-9, (keep, dt)  # kept: on at 0.5 m/s; not kept: the 0.3 m correction repeats as motion
+        # the increment a kept update did not use is the jump velocity; a plain update forgets it
+        jump = model.predict_jump(0.3)
+        assert (jump is None) if not keep else pose_jump(jump, fix @ step @ step @ (invert(step) @ fix @ step @ step))[0] < 1e-9
+    model.update(np.eye(4), 0.4)
+    assert model.predict_jump(0.5) is None
 
 
 def test_constant_velocity_stale_gap_predicts_no_motion() -> None:

@@ -150,6 +150,9 @@ class LocalizerConfig:
     same_pose_rotation_deg: float = 1.0
     # An accepted fallback pose keeps the velocity the track had (the correction is no motion of the robot).
     fallback_keeps_velocity: bool = True
+    # A catch-up frame that ICP cannot place from the kept velocity is tried once more at the velocity of the
+    # fallback's correction (MotionModel.predict_jump): in a turn in place the correction is the turn.
+    catch_up_jump_velocity: bool = True
     # The fine stage of the fallback's polish runs this many iterations (0: polish_icp_iterations): a spin's candidate
     # converges slowly along an aisle under the Tukey kernel; on vga_ware in real time 20 stopped 0.35 m off the pose
     # that 30 reach (fitness 0.52 against 0.67), and that pose was accepted.

@@ -257,15 +257,13 @@ class Localizer:
                         break
                 else:
                     mode = "tracking"
-                    args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
-                    T = icp_point_to_plane(self.map, frame, self._still_or(frame, prediction), *args)
-                    al = score(self.map, frame, T, c.eval_distance)
-                    if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
-                                al.covariance).accepted:
-                        break
-                    if al.fitness < c.fitness_drop_ratio * self._usual_fitness():
-                        # tracking would reject it too (in a fast turn the catch-up ICP slid 0.14 -> 0.57 m off over
-                        # three frames at fitness 0.58 -> 0.53, against 0.92 before, each past the gate)
+                    al = self._catch_up_icp(frame, self._still_or(frame, prediction), prediction, stamp)
+                    jump = self.motion.predict_jump(stamp) if odom is None and c.catch_up_jump_velocity else None
+                    if al is None and jump is not None:
+                        # after a fallback that kept the old velocity: its correction may be motion (a turn in place
+                        # that started meanwhile; on vga_ware the kept 4 deg/s left the next frame 5-11 deg off)
+                        al = self._catch_up_icp(frame, jump, jump, stamp)
+                    if al is None:
                         break
                 if (anchor := self._live_anchor()) is not None and self._off_dead_reckoning(al.pose, anchor):
                     break
@@ -275,6 +273,22 @@ class Localizer:
                 est.latency = time.perf_counter() - t0
                 out.append(est)
         return out
+
+    def _catch_up_icp(self, frame: FramePoints, start: np.ndarray, prediction: np.ndarray, stamp: float) -> Alignment | None:
+        """The catch-up's ICP from start, or None when the tracking gate (jumps from prediction) or fitness_drop_ratio
+        of the recent fitness rejects it."""
+        c = self.cfg
+        T = icp_point_to_plane(self.map, frame, start, c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale,
+                               c.icp_min_step)
+        al = score(self.map, frame, T, c.eval_distance)
+        if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
+                    al.covariance).accepted:
+            return None
+        if al.fitness < c.fitness_drop_ratio * self._usual_fitness():
+            # tracking would reject it too (in a fast turn the catch-up ICP slid 0.14 -> 0.57 m off over three frames
+            # at fitness 0.58 -> 0.53, against 0.92 before, each past the gate)
+            return None
+        return al
 
     def _process(self, points: np.ndarray, stamp: float) -> Estimate:
         """The state machine for one frame (called under the lock)."""

@@ -49,17 +49,18 @@ class MotionModel:
         self.stamp: float | None = None
         self.odom: np.ndarray | None = None  # T_odom_base at the last accepted pose, when odometry gave one
         self.twist = np.zeros(6)  # (v_xyz, w_rotvec) per second, in the body frame
+        self.jump_twist: np.ndarray | None = None  # the increment a keep_velocity update did not take as velocity
 
     def update(self, pose: np.ndarray, stamp: float, odom: np.ndarray | None = None, keep_velocity: bool = False) -> None:
         """Record an accepted pose (and the odometry pose at its stamp, if any); the velocity is the body-frame
         increment from the previous pose over dt, or the one before when keep_velocity (the pose corrects an error of
         the previous one: the increment between them is that error, not motion)."""
+        increment = None
+        if self.pose is not None and self.stamp is not None and 0.0 < stamp - self.stamp <= self.max_dt:
+            increment = se3_log(invert(self.pose) @ pose) / (stamp - self.stamp)
+        self.jump_twist = increment if keep_velocity else None
         if self.pose is not None and self.stamp is not None and not keep_velocity:
-            dt = stamp - self.stamp
-            if 0.0 < dt <= self.max_dt:
-                self.twist = se3_log(invert(self.pose) @ pose) / dt
-            else:
-                self.twist = np.zeros(6)
+            self.twist = increment if increment is not None else np.zeros(6)
         self.pose = np.array(pose, dtype=np.float64)
         self.stamp = float(stamp)
         self.odom = None if odom is None else np.array(odom, dtype=np.float64)
@@ -75,3 +76,10 @@ class MotionModel:
         if not 0.0 < dt <= self.max_dt:
             return self.pose.copy()
         return self.pose @ se3_exp(self.twist * dt)
+
+    def predict_jump(self, stamp: float) -> np.ndarray | None:
+        """Pose at stamp at the velocity of the last update's increment when that update kept the old velocity (the
+        increment may be motion after all: a turn the fallback caught up with); else None."""
+        if self.jump_twist is None or self.pose is None or self.stamp is None or not 0.0 < stamp - self.stamp <= self.max_dt:
+            return None
+        return self.pose @ se3_exp(self.jump_twist * (stamp - self.stamp))
