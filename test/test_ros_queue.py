@@ -9,8 +9,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from fflogo_ros.diagnostics import FrameStats
 from fflogo_core.localization.localizer import catch_up_subset
+from fflogo_ros.diagnostics import FrameStats
 from fflogo_ros.node import FrameQueue, LocalizerRuntime
 from fflogo_ros.pointcloud import MalformedCloud
 

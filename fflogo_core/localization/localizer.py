@@ -258,8 +258,8 @@ class Localizer:
                 else:
                     mode = "tracking"
                     al = self._catch_up_icp(frame, self._still_or(frame, prediction), prediction, stamp)
-                    jump = self.motion.predict_jump(stamp) if odom is None and c.catch_up_jump_velocity else None
-                    if al is None and jump is not None:
+                    if al is None and odom is None and c.catch_up_jump_velocity \
+                            and (jump := self.motion.predict_jump(stamp)) is not None:
                         # after a fallback that kept the old velocity: its correction may be motion (a turn in place
                         # that started meanwhile; on vga_ware the kept 4 deg/s left the next frame 5-11 deg off)
                         al = self._catch_up_icp(frame, jump, jump, stamp)
@@ -274,7 +274,8 @@ class Localizer:
                 out.append(est)
         return out
 
-    def _catch_up_icp(self, frame: FramePoints, start: np.ndarray, prediction: np.ndarray, stamp: float) -> Alignment | None:
+    def _catch_up_icp(self, frame: FramePoints, start: np.ndarray, prediction: np.ndarray,
+                      stamp: float) -> Alignment | None:
         """The catch-up's ICP from start, or None when the tracking gate (jumps from prediction) or fitness_drop_ratio
         of the recent fitness rejects it."""
         c = self.cfg

@@ -80,6 +80,8 @@ class MotionModel:
     def predict_jump(self, stamp: float) -> np.ndarray | None:
         """Pose at stamp at the velocity of the last update's increment when that update kept the old velocity (the
         increment may be motion after all: a turn the fallback caught up with); else None."""
-        if self.jump_twist is None or self.pose is None or self.stamp is None or not 0.0 < stamp - self.stamp <= self.max_dt:
+        if self.jump_twist is None or self.pose is None or self.stamp is None:
+            return None
+        if not 0.0 < stamp - self.stamp <= self.max_dt:
             return None
         return self.pose @ se3_exp(self.jump_twist * (stamp - self.stamp))
