@@ -188,6 +188,7 @@ fflogo_localizer:
       coarse_polish_iterations: 10  # RegistrationConfig.coarse_polish_iterations (see its comment in fflogo_core)
       coarse_polish_points: 2000  # RegistrationConfig.coarse_polish_points (see its comment in fflogo_core)
       coarse_polish_max_shift: 1.0  # RegistrationConfig.coarse_polish_max_shift (see its comment in fflogo_core)
+      coarse_distinct_polished: false  # RegistrationConfig.coarse_distinct_polished (see its comment in fflogo_core)
       coarse_score: "fitness"  # RegistrationConfig.coarse_score (see its comment in fflogo_core)
       hypothesis_score: "structure"  # RegistrationConfig.hypothesis_score (see its comment in fflogo_core)
       hypothesis_distance_factor: 2.0  # RegistrationConfig.hypothesis_distance_factor (see its comment in fflogo_core)

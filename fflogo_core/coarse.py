@@ -255,6 +255,10 @@ def multi_coarse(src: np.ndarray, dst: np.ndarray, threshold: float, config: "Re
                                   config.hypothesis_normal_angle_deg, free_space)
     order = [int(i) for i in np.argsort(-np.asarray(scores[: len(cands)]), kind="stable")] + list(
         range(len(cands), len(scores)))  # the quick-fitness extras last, in their own order
+    if config.coarse_distinct_polished:  # copies converged by the refit or the polish: the best-scored one stays
+        pool = [(cands + extras)[i] for i in order]
+        order = [order[i] for i in distinct(pool, len(pool), config.distinct_rotation_deg,
+                                            config.distinct_translation_factor * config.voxel_size)]
     log.debug("coarse multi: %d hypotheses (+%d extra), best scores %s", len(cands), len(extras),
               np.round(np.asarray(scores)[order[:5]], 3))
     return [(cands + extras)[i] for i in order], [float(scores[i]) for i in order]

@@ -144,6 +144,10 @@ class RegistrationConfig:
     coarse_polish_iterations: int = 10
     coarse_polish_points: int = 2000  # the polish's source: at most this many FF-grid points, evenly thinned
     coarse_polish_max_shift: float = 1.0  # x the scoring distance: a candidate the polish slides farther stays as it was
+    # candidates the polish (or the refit on inliers) brings within the distinct limits of a better-scored one are
+    # dropped after scoring, so the refined slots go to different poses. Off: KITTI-SL 66 -> 63 of 68, simulated
+    # 155 -> 156 of 200 (BENCHMARKS.md, "coarse candidates kept once")
+    coarse_distinct_polished: bool = False
     coarse_score: ScoreKind = "fitness"  # coarse candidates scored on all of the FF-grid source, or its structure
     hypothesis_score: ScoreKind = "structure"  # refined candidates: the source off its dominant plane, or all of it
     hypothesis_distance_factor: float = 2.0  # a coarse candidate's score: source points within this x FF voxel

@@ -440,3 +440,30 @@ def test_fitness_candidates_recover_a_right_group_the_loss_ranks_last() -> None:
     picked = structure_ranked(on.hypotheses[3:], score_src, score_tgt, cfg, 1)
     assert right(picked[0])
     assert not right(structure_ranked(off.hypotheses[3:], score_src, score_tgt, cfg, 1)[0])
+
+
+def test_candidates_the_polish_brings_together_are_kept_once(monkeypatch) -> None:
+    """Three candidates 2-3 deg off the truth, distinct before the polish, all converge onto it; with
+    coarse_distinct_polished the copies go and the refined slots reach the other poses, without it they repeat."""
+    import fflogo_core.coarse as coarse
+
+    rng = np.random.default_rng(6)
+    world = _street(rng)
+    view = world[(world[:, 0] > -2) & (world[:, 0] < 12) & (np.abs(world[:, 1]) < 10)]
+    T = random_rigid(rng, 180.0, 2.0)
+    K = isopycnic_sample(transform_points(np.linalg.inv(T), view), 0.25, 2.0, 30, 10, "source")
+    L = isopycnic_sample(world, 0.25, 2.0, 30, 10, "target")
+    near = [make_transform(Rotation.from_euler("zyx", a, degrees=True).as_matrix(), t) @ T for a, t in
+            (([2.5, 0, 0], (0.1, 0, 0)), ([0, 2.0, 0], (0, 0.1, 0)), ([-2.5, 0, 1.0], (0, 0, 0.1)))]
+    far = [make_transform(Rotation.from_euler("z", z, degrees=True).as_matrix(), (x, 0.0, 0.0)) @ T
+           for z, x in ((90.0, 3.0), (180.0, -2.0))]
+    monkeypatch.setattr(coarse, "candidates_and_extras", lambda *a, **k: (near + far, []))
+    cfg = RegistrationConfig(voxel_size=0.25, coarse_polish_iterations=15, distinct_rotation_deg=1.5)
+    right = lambda H: registration_errors(H, T)[0] < 0.5  # noqa: E731
+    assert len(coarse.distinct(near + far, 5, 1.5, 3.0 * 0.25)) == 5  # distinct as they come
+    dup, _ = coarse.multi_coarse(np.zeros((3, 3)), np.zeros((3, 3)), 0.3, cfg, K, L)
+    assert len(dup) == 5 and all(right(H) for H in dup[:3])
+    once, _ = coarse.multi_coarse(np.zeros((3, 3)), np.zeros((3, 3)), 0.3,
+                                  replace(cfg, coarse_distinct_polished=True), K, L)
+    assert len(once) == 3 and right(once[0]) and not any(right(H) for H in once[1:])
+    assert np.allclose(once[0], dup[0])  # the best-scored copy stays

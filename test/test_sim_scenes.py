@@ -78,3 +78,16 @@ def test_drive_turns_at_a_bounded_rate_and_in_place_where_the_route_doubles_back
     d = moves[mov]
     lag = np.degrees(np.abs(np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - np.radians(yaw[1:][mov]))))))
     assert np.percentile(lag, 95) < cfg.turn_in_place_deg
+
+
+def test_street_has_ground_everywhere_under_its_footprint():
+    """Looking straight down anywhere in a street scene hits a surface (road, sidewalk, lawn or a roof) at or above
+    the ground: no void between the sidewalks and the buildings for the LiDAR and the camera to look into."""
+    for seed in (4_000_000, 4_000_003):
+        scene = generate_scene(seed, "street")
+        lo, hi = scene.bounds
+        g = np.stack(np.meshgrid(np.linspace(lo[0] + 1, hi[0] - 1, 40), np.linspace(lo[1] + 1, hi[1] - 1, 40)), -1)
+        origins = np.c_[g.reshape(-1, 2), np.full(1600, hi[2] + 5.0)]
+        t, _, _ = scene.cast(origins, np.tile([0.0, 0.0, -1.0], (1600, 1)))
+        assert np.isfinite(t).all(), f"seed {seed}: {int((~np.isfinite(t)).sum())} of 1600 rays fall through"
+        assert (origins[:, 2] - t).min() > -0.1

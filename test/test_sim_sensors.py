@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import open3d as o3d
+import pytest
 
 from fflogo_core.geometry import make_transform, transform_points
 from fflogo_core.sim.lidar import LidarConfig, scan
@@ -90,6 +91,30 @@ def test_lidar_rings_noise_dropout_and_range():
     d0 = {tuple(np.round(p / np.linalg.norm(p), 5)): np.linalg.norm(p) for p in p0[:20000]}
     diffs = [np.linalg.norm(p) - d0[k] for p in pts[:20000] if (k := tuple(np.round(p / np.linalg.norm(p), 5))) in d0]
     assert len(diffs) > 1000 and abs(np.std(diffs) - cfg.range_noise) < 0.005
+
+
+def test_lidar_beams_follow_an_explicit_elevation_table():
+    """An HDL-64E-like table (two blocks, the upper one denser): each ring at its own angle, the denser block's
+    rings closer together; a table that does not fit beams or the vertical FOV is refused."""
+    from fflogo_core.sim.calibrate import HDL64_ELEVATIONS
+    scene = generate_scene(1_000_002)
+    rng = np.random.default_rng(4)
+    xy = scene.free_space(rng, 1, clearance=1.0)[0]
+    T = make_transform(np.eye(3), (xy[0], xy[1], LIDAR_HEIGHT))
+    table = (-15.0, -10.0, -5.0, -4.0, -3.0, -2.0, 0.0, 2.0)
+    cfg = LidarConfig(beams=8, vfov_deg=(-15.0, 2.0), azimuth_step_deg=0.5, range_noise=0.0, dropout=0.0,
+                      elevations_deg=table[::-1])  # any order; rings count from the lowest
+    pts, rings = scan(scene, T, cfg, rng, return_rings=True)
+    elev = np.degrees(np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1])))
+    for k, e in enumerate(table):
+        assert abs(np.median(elev[rings == k]) - e) < 0.05, (k, e)
+    assert np.allclose(np.degrees(cfg.elevations()), table)
+    hdl = np.sort(HDL64_ELEVATIONS)
+    assert len(hdl) == 64 and np.diff(hdl[hdl > -8.5]).max() < 0.34 < np.diff(hdl[hdl < -8.5]).min()
+    with pytest.raises(ValueError, match="beams"):
+        LidarConfig(beams=4, elevations_deg=(0.0, 1.0))
+    with pytest.raises(ValueError, match="outside"):
+        LidarConfig(beams=2, vfov_deg=(-5.0, 5.0), elevations_deg=(-6.0, 0.0))
 
 
 def test_lidar_and_stereo_statistics_differ():

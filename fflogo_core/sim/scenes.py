@@ -626,6 +626,11 @@ def _street(b: _Builder, W: float, D: float) -> float:
         for x in np.arange(rng.uniform(3, 12), L - 3, rng.uniform(7.0, 16.0)):  # trees on the sidewalk
             if rng.random() < 0.7:
                 _tree(b, x, edge + side * (walk - rng.uniform(0.6, 1.2)))
+    yard = D / 2 - road / 2 - walk
+    for side in (-1, 1):  # the ground beyond the sidewalks (lawns, driveways), up to the buildings and behind them
+        if yard > 0.1:
+            b.box((L / 2, cy + side * (road / 2 + walk + yard / 2), 0.0), (L + 0.4, yard, 0.06),
+                  color=b.color((0.33, 0.38, 0.22), 0.08), textureless=False, obstacle=False)
     return max(tallest, 6.0) + 4.0
 
 
