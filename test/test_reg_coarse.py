@@ -463,7 +463,10 @@ def test_candidates_the_polish_brings_together_are_kept_once(monkeypatch) -> Non
     assert len(coarse.distinct(near + far, 5, 1.5, 3.0 * 0.25)) == 5  # distinct as they come
     dup, _ = coarse.multi_coarse(np.zeros((3, 3)), np.zeros((3, 3)), 0.3, cfg, K, L)
     assert len(dup) == 5 and all(right(H) for H in dup[:3])
-    once, _ = coarse.multi_coarse(np.zeros((3, 3)), np.zeros((3, 3)), 0.3,
-                                  replace(cfg, coarse_distinct_polished=True), K, L)
+    once, scores = coarse.multi_coarse(np.zeros((3, 3)), np.zeros((3, 3)), 0.3,
+                                       replace(cfg, coarse_distinct_polished=True), K, L)
     assert len(once) == 3 and right(once[0]) and not any(right(H) for H in once[1:])
+    assert len(scores) == 3 and list(scores) == sorted(scores, reverse=True)  # the scores follow the poses kept
+    d = cfg.hypothesis_distance_factor * cfg.voxel_size
+    assert np.allclose(scores, select_hypothesis(K, L, once, d)[1])
     assert np.allclose(once[0], dup[0])  # the best-scored copy stays

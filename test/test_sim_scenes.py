@@ -81,11 +81,14 @@ def test_drive_turns_at_a_bounded_rate_and_in_place_where_the_route_doubles_back
 
 
 def test_street_has_ground_everywhere_under_its_footprint():
-    """Looking straight down anywhere in a street scene hits a surface (road, sidewalk, lawn or a roof) at or above
-    the ground: no void between the sidewalks and the buildings for the LiDAR and the camera to look into."""
-    for seed in (4_000_000, 4_000_003):
+    """Looking straight down anywhere along a street scene (across it: out to its farthest building, beyond its
+    bounds where a building is set back that far) hits a surface (road, sidewalk, lawn or a roof) at or above the
+    ground: no void between the sidewalks and the buildings for the LiDAR and the camera to look into."""
+    for seed in (4_000_000, 4_000_003, 4_000_005):
         scene = generate_scene(seed, "street")
-        lo, hi = scene.bounds
+        v = np.asarray(scene.mesh.vertices)
+        lo, hi = scene.bounds.copy()
+        lo[1], hi[1] = v[:, 1].min(), v[:, 1].max()
         g = np.stack(np.meshgrid(np.linspace(lo[0] + 1, hi[0] - 1, 40), np.linspace(lo[1] + 1, hi[1] - 1, 40)), -1)
         origins = np.c_[g.reshape(-1, 2), np.full(1600, hi[2] + 5.0)]
         t, _, _ = scene.cast(origins, np.tile([0.0, 0.0, -1.0], (1600, 1)))

@@ -7,8 +7,10 @@ pair. Then a table: per set, pairs recalled when each rule picks (pre-depth-bias
 and the oracle (any outcome right).
 
     python tools/refined_choice.py ../shared/data/real/kitti_sl_dev ../shared/data/real/3dmatch_demo out/bench_pairs \\
-        --set coarse_distinct_polished=true --out out/scores_dedup.jsonl
-    python tools/refined_choice.py ../shared/data/real/kitti_sl_dev out/bench_pairs --out out/scores_dedup.jsonl --report
+        --set coarse_distinct_polished=true --out out/refined_choice_dedup.jsonl
+    python tools/refined_choice.py ANY_DATASET --out out/refined_choice_dedup.jsonl --report --ratios 0.5 0.6 0.7
+
+A pair whose registration raises gets a row with its error and counts as a miss (the bench's rule).
 """
 from __future__ import annotations
 
@@ -42,19 +44,22 @@ def _job(job: tuple) -> dict:
     """One pair: each refined outcome's errors and scores."""
     ref, thresholds, seed, overrides = job
     pipeline._best_outcome = _keep_outcomes
-    pair = load_pair(ref)
-    _seen.clear()
+    row = {"pair": ref.name, "set": ref.set, "thresholds": [thresholds.re_deg, thresholds.te_m]}
     cfg = RegistrationConfig(voxel_size=ref.voxel, seed=seed, **overrides)
-    result = register(pair.source, pair.target, cfg, source_viewpoint=pair.source_viewpoint)
-    row = {"pair": ref.name, "set": ref.set, "chosen": result.hypothesis,
-           "thresholds": [thresholds.re_deg, thresholds.te_m],
-           "final": list(pair_errors(result.transformation, pair.T_source_to_target))}
+    _seen.clear()
+    try:
+        pair = load_pair(ref)
+        result = register(pair.source, pair.target, cfg, source_viewpoint=pair.source_viewpoint)
+    except Exception as exc:  # noqa: BLE001 - a failed pair is a miss, as in the bench
+        return {**row, "error": repr(exc), "final": [180.0, float("inf")]}
+    row.update(chosen=result.hypothesis, ratio=cfg.hypothesis_min_fitness_ratio,
+               final=list(pair_errors(result.transformation, pair.T_source_to_target)))
     if "outcomes" in _seen:
         K, sK, L = _seen["K"], _seen["score_K"], _seen["L"]
         Ts = [o.transformation for o in _seen["outcomes"]]
         d = cfg.fitness_distance_factor * cfg.voxel_size
         free = free_space_for(K, L, cfg)
-        row.update(structure_free=select_hypothesis(sK, L, Ts, d, 0.0, free)[1],
+        row.update(structure_free=select_hypothesis(sK, L, Ts, d, cfg.hypothesis_normal_angle_deg, free)[1],
                    fitness=select_hypothesis(K, L, Ts, d)[1],
                    fitness_free=select_hypothesis(K, L, Ts, d, 0.0, free)[1],
                    structure_normals=select_hypothesis(sK, L, Ts, d, 45.0, free)[1],
@@ -62,8 +67,10 @@ def _job(job: tuple) -> dict:
     return row
 
 
-def pick(row: dict, rule: str, ratio: float = 0.5) -> int:
-    """The outcome a rule chooses, among those with plain fitness >= ratio x the best (the default's floor)."""
+def pick(row: dict, rule: str, ratio: float | None = None) -> int:
+    """The outcome a rule chooses, among those with plain fitness >= ratio x the best (default: the run's
+    hypothesis_min_fitness_ratio, the pipeline's floor)."""
+    ratio = row.get("ratio", 0.5) if ratio is None else ratio
     fit, sf = np.asarray(row["fitness"]), np.asarray(row["structure_free"])
     score = {"default": sf, "structure_x_fitness": sf * fit, "structure_plus_fitness": sf + fit,
              "structure_normals": np.asarray(row["structure_normals"]),
@@ -72,8 +79,9 @@ def pick(row: dict, rule: str, ratio: float = 0.5) -> int:
     return int(np.argmax(score))
 
 
-def report(rows: list[dict]) -> str:
-    """Markdown table: per set, recalled pairs per rule, the final result and the oracle."""
+def report(rows: list[dict], ratios: list[float] | None = None) -> str:
+    """Markdown table: per set, recalled pairs per rule (and the default rule at each of ratios), the final result
+    and the oracle."""
     ok = lambda e, t: e[0] < t[0] and e[1] < t[1]  # noqa: E731
     by_set = collections.defaultdict(list)
     for r in rows:
@@ -85,6 +93,10 @@ def report(rows: list[dict]) -> str:
         cells = [sum(ok(r["errors"][pick(r, rule)], r["thresholds"]) if "errors" in r else ok(r["final"], r["thresholds"])
                      for r in by_set[n]) for n in names]
         lines.append(f"| {rule} (pre-depth-bias) | " + " | ".join(map(str, cells)) + " |")
+    for ratio in ratios or []:
+        cells = [sum(ok(r["errors"][pick(r, "default", ratio)], r["thresholds"]) if "errors" in r
+                     else ok(r["final"], r["thresholds"]) for r in by_set[n]) for n in names]
+        lines.append(f"| default, fitness floor {ratio:g} (pre-depth-bias) | " + " | ".join(map(str, cells)) + " |")
     lines.append("| final result | " + " | ".join(str(sum(ok(r["final"], r["thresholds"]) for r in by_set[n]))
                                             for n in names) + " |")
     lines.append("| oracle (any outcome right) | " + " | ".join(
@@ -97,6 +109,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(ap, "out/refined_choice.jsonl")
     ap.add_argument("--report", action="store_true", help="only print the table of an existing --out file")
+    ap.add_argument("--ratios", type=float, nargs="*", default=[], help="also the default rule at these fitness floors")
     args = ap.parse_args()
     if not args.report:
         jobs = pair_jobs(args.dataset, args.set)
@@ -105,7 +118,7 @@ def main() -> None:
                 fh.write(json.dumps(row) + "\n")
                 fh.flush()
     with open(args.out) as fh:
-        print(report([json.loads(line) for line in fh]))
+        print(report([json.loads(line) for line in fh], args.ratios))
 
 
 if __name__ == "__main__":

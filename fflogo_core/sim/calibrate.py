@@ -20,7 +20,7 @@ log = logging.getLogger(__name__)
 
 STATISTICS = ("holes", "error", "density", "bias")
 # KITTI's Velodyne HDL-64E: two blocks of 32 lasers, the upper one from +2 to -8.33 deg (about 1/3 deg apart), the
-# lower one from -8.83 to -24.9 deg (about 1/2 deg apart): the ground at 10-40 m is seen by the denser upper block
+# lower one from -8.83 to -24.9 deg (about 1/2 deg apart): the ground beyond 12 m is seen by the denser upper block
 HDL64_ELEVATIONS = tuple(np.linspace(-8.33, 2.0, 32)) + tuple(np.linspace(-24.9, -8.83, 32))
 HDL64 = LidarConfig(beams=64, vfov_deg=(-24.9, 2.0), azimuth_step_deg=0.17,  # ~2,100 returns per laser at 10 Hz
                     min_range=2.0, max_range=80.0,

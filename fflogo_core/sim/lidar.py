@@ -24,7 +24,8 @@ class LidarConfig:
     max_range: float = 40.0
     range_noise: float = 0.015  # 1-sigma, metres
     dropout: float = 0.05  # share of returns lost at random
-    # the beams' elevations (deg) when they are not evenly spread over vfov_deg (an HDL-64E's two laser blocks)
+    # the beams' elevations (deg) when they are not evenly spread over vfov_deg (an HDL-64E's two laser blocks), in
+    # any order: rings count from the lowest; it must have `beams` angles (so replace(cfg, beams=...) needs a new one)
     elevations_deg: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:

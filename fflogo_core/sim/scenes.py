@@ -626,10 +626,11 @@ def _street(b: _Builder, W: float, D: float) -> float:
         for x in np.arange(rng.uniform(3, 12), L - 3, rng.uniform(7.0, 16.0)):  # trees on the sidewalk
             if rng.random() < 0.7:
                 _tree(b, x, edge + side * (walk - rng.uniform(0.6, 1.2)))
-    yard = D / 2 - road / 2 - walk
-    for side in (-1, 1):  # the ground beyond the sidewalks (lawns, driveways), up to the buildings and behind them
-        if yard > 0.1:
-            b.box((L / 2, cy + side * (road / 2 + walk + yard / 2), 0.0), (L + 0.4, yard, 0.06),
+    ys = np.concatenate(b.verts)[:, 1]  # buildings set back 6-16 m can stand beyond D: the ground reaches them all
+    for side, far in ((-1, float(ys.min()) - 0.5), (1, float(ys.max()) + 0.5)):
+        near = cy + side * (road / 2 + walk)  # the ground beyond the sidewalks (lawns, driveways), under every building
+        if side * (far - near) > 0.1:
+            b.box((L / 2, (near + far) / 2, 0.0), (L + 0.4, abs(far - near), 0.06),
                   color=b.color((0.33, 0.38, 0.22), 0.08), textureless=False, obstacle=False)
     return max(tallest, 6.0) + 4.0
 
