@@ -202,6 +202,7 @@ fflogo_localizer:
       refine_hypotheses: 3  # RegistrationConfig.refine_hypotheses (see its comment in fflogo_core)
       structure_hypotheses: 1  # RegistrationConfig.structure_hypotheses (see its comment in fflogo_core)
       hypothesis_min_fitness_ratio: 0.5  # RegistrationConfig.hypothesis_min_fitness_ratio (see its comment in fflogo_core)
+      hypothesis_times_fitness: true  # RegistrationConfig.hypothesis_times_fitness (see its comment in fflogo_core)
       select_after_bias: false  # RegistrationConfig.select_after_bias (see its comment in fflogo_core)
       target_set: "coupled"  # RegistrationConfig.target_set (see its comment in fflogo_core)
       feature_coupled_factor: 3.0  # RegistrationConfig.feature_coupled_factor (see its comment in fflogo_core)

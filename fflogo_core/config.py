@@ -175,6 +175,10 @@ class RegistrationConfig:
     # a refined candidate whose plain fitness (all of the source) is below this x the best candidate's is not chosen,
     # however well its structure scores: it leaves the source's dominant plane (the road, the floor) off the map; 0 = off
     hypothesis_min_fitness_ratio: float = 0.5
+    # the refined candidates' score (structure with free space) times their plain fitness of all of the source; true
+    # chosen on the bench sets: simulated 155 -> 157 of 200, KITTI-SL the same 66 of 68 (and 64 on motions m4-m7);
+    # false: the score alone (BENCHMARKS.md, "The final choice")
+    hypothesis_times_fitness: bool = True
     select_after_bias: bool = False  # each refined candidate gets its depth-bias fit before the choice (else the winner)
     # feature-coupled target set L~ (see pipeline module docstring)
     target_set: TargetSetKind = "coupled"

@@ -171,8 +171,9 @@ def register(
 
 def _best_outcome(K: Cloud, score_K: Cloud, L: Cloud, outcomes: list[RefineResult], cfg: RegistrationConfig) -> int:
     """Index of the refined outcome with the best score of score_K (each corrected by its own depth bias) on L,
-    with the free-space term of K's view when free_space_weight > 0, among the outcomes whose plain fitness of all
-    of K is at least hypothesis_min_fitness_ratio x the best one's."""
+    with the free-space term of K's view when free_space_weight > 0 (times the plain fitness of all of K with
+    hypothesis_times_fitness), among the outcomes whose plain fitness of all of K is at least
+    hypothesis_min_fitness_ratio x the best one's."""
     distance = cfg.fitness_distance_factor * cfg.voxel_size
     free = free_space_for(K, L, cfg)
     if not any(o.depth_bias for o in outcomes):
@@ -183,8 +184,11 @@ def _best_outcome(K: Cloud, score_K: Cloud, L: Cloud, outcomes: list[RefineResul
                                           score_K.viewpoint), L, [o.transformation], distance,
                                     cfg.hypothesis_normal_angle_deg, free)[1][0] for o in outcomes]
     scores = np.asarray(scores, dtype=np.float64)
-    if cfg.hypothesis_min_fitness_ratio > 0.0:
+    if cfg.hypothesis_min_fitness_ratio > 0.0 or cfg.hypothesis_times_fitness:
         fitness = np.asarray(select_hypothesis(K, L, [o.transformation for o in outcomes], distance)[1])
+    if cfg.hypothesis_times_fitness:  # a pose must fit the source's structure and the whole of it
+        scores = scores * fitness
+    if cfg.hypothesis_min_fitness_ratio > 0.0:
         low = fitness < cfg.hypothesis_min_fitness_ratio * fitness.max()
         if low.any():
             log.debug("refined hypotheses %s left out: plain fitness %s", np.flatnonzero(low).tolist(),

@@ -397,7 +397,8 @@ def test_register_refines_the_structure_ranked_extra_hypotheses(monkeypatch) -> 
 def test_refined_choice_leaves_out_a_pose_that_lifts_the_ground_off_the_map() -> None:
     """The map holds half the source's box at the truth and a whole copy floating 5 m up over no ground: the copy
     scores better on structure, but it puts the ground in the air (plain fitness ~0.06 against ~0.97), so with
-    hypothesis_min_fitness_ratio 0.5 the truth is chosen, and without it the copy."""
+    hypothesis_min_fitness_ratio 0.5 the truth is chosen, and without it the copy (unless the score is multiplied by
+    the plain fitness)."""
     from fflogo_core.pipeline import _best_outcome
     from fflogo_core.refine import RefineResult
 
@@ -412,8 +413,9 @@ def test_refined_choice_leaves_out_a_pose_that_lifts_the_ground_off_the_map() ->
     up = np.tile([0.0, 0.0, 1.0], (len(src), 1))
     K, L = Cloud(src, up), Cloud(dst, np.tile([0.0, 0.0, 1.0], (len(dst), 1)))
     outcomes = [RefineResult(np.eye(4), "go"), RefineResult(lift, "go")]
-    for ratio, expected in ((0.5, 0), (0.0, 1)):
-        cfg = RegistrationConfig(voxel_size=0.1, free_space_weight=0.0, hypothesis_min_fitness_ratio=ratio)
+    for ratio, times, expected in ((0.5, False, 0), (0.0, False, 1), (0.0, True, 0)):  # the product alone also does
+        cfg = RegistrationConfig(voxel_size=0.1, free_space_weight=0.0, hypothesis_min_fitness_ratio=ratio,
+                                 hypothesis_times_fitness=times)
         assert _best_outcome(K, scoring_source(K, cfg), L, outcomes, cfg) == expected
 
 
@@ -470,3 +472,24 @@ def test_candidates_the_polish_brings_together_are_kept_once(monkeypatch) -> Non
     d = cfg.hypothesis_distance_factor * cfg.voxel_size
     assert np.allclose(scores, select_hypothesis(K, L, once, d)[1])
     assert np.allclose(once[0], dup[0])  # the best-scored copy stays
+
+
+def test_refined_choice_times_fitness_prefers_the_pose_that_fits_all_of_the_source() -> None:
+    """The map holds the truth's ground, 70 % of its structure, and a copy 50 m away of 90 % of the structure with a
+    tenth of the ground: the copy scores better on structure alone (0.9 against 0.7) and passes the fitness floor
+    (0.5 against 0.85), so the structure score picks it; times the plain fitness (0.45 against 0.6) the truth wins."""
+    from fflogo_core.pipeline import _best_outcome
+    from fflogo_core.refine import RefineResult
+
+    rng = np.random.default_rng(8)
+    ground = rng.uniform([-5, -5, 0], [5, 5, 0], (500, 3))
+    structure = rng.uniform([-5, -5, 0.5], [5, 5, 4], (500, 3))
+    away = make_transform(np.eye(3), (50.0, 0.0, 0.0))
+    dst = np.vstack([ground, structure[:350], transform_points(away, np.vstack([structure[:450], ground[:50]]))])
+    src = np.vstack([ground, structure])
+    K, L = Cloud(src, np.tile([0.0, 0.0, 1.0], (len(src), 1))), Cloud(dst, np.tile([0.0, 0.0, 1.0], (len(dst), 1)))
+    score_K = K.subset(np.arange(len(src)) >= 500)  # the structure, as scoring_source would keep it
+    outcomes = [RefineResult(np.eye(4), "go"), RefineResult(away, "go")]
+    cfg = RegistrationConfig(voxel_size=0.05, free_space_weight=0.0)
+    assert cfg.hypothesis_times_fitness and _best_outcome(K, score_K, L, outcomes, cfg) == 0
+    assert _best_outcome(K, score_K, L, outcomes, replace(cfg, hypothesis_times_fitness=False)) == 1
