@@ -187,7 +187,9 @@ def _best_outcome(K: Cloud, score_K: Cloud, L: Cloud, outcomes: list[RefineResul
     if cfg.hypothesis_min_fitness_ratio > 0.0 or cfg.hypothesis_times_fitness:
         fitness = np.asarray(select_hypothesis(K, L, [o.transformation for o in outcomes], distance)[1])
     if cfg.hypothesis_times_fitness:  # a pose must fit the source's structure and the whole of it
-        scores = scores * fitness
+        # a negative score (more of the map in the view's free space than structure fitted) stays as it is: times a
+        # better fitness it would rank higher
+        scores = np.where(scores >= 0.0, scores * fitness, scores)
     if cfg.hypothesis_min_fitness_ratio > 0.0:
         low = fitness < cfg.hypothesis_min_fitness_ratio * fitness.max()
         if low.any():

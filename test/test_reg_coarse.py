@@ -493,3 +493,19 @@ def test_refined_choice_times_fitness_prefers_the_pose_that_fits_all_of_the_sour
     cfg = RegistrationConfig(voxel_size=0.05, free_space_weight=0.0)
     assert cfg.hypothesis_times_fitness and _best_outcome(K, score_K, L, outcomes, cfg) == 0
     assert _best_outcome(K, score_K, L, outcomes, replace(cfg, hypothesis_times_fitness=False)) == 1
+
+
+def test_times_fitness_keeps_negative_scores_in_their_order(monkeypatch) -> None:
+    """Two poses whose structure score is negative (the map in the view's free space): multiplied by the fitness, the
+    worse-fitting one would rank higher; the product applies to non-negative scores only, so the better one wins."""
+    import fflogo_core.pipeline as pipeline
+    from fflogo_core.refine import RefineResult
+
+    K = Cloud(np.zeros((10, 3)), np.tile([0.0, 0.0, 1.0], (10, 1)))
+    score_K = K.subset(np.arange(10) < 5)
+    fake = {id(score_K): [-0.05, -0.1], id(K): [0.9, 0.3]}
+    monkeypatch.setattr(pipeline, "select_hypothesis", lambda src, *a, **k: (0, fake[id(src)]))
+    monkeypatch.setattr(pipeline, "free_space_for", lambda *a, **k: None)
+    outcomes = [RefineResult(np.eye(4), "go"), RefineResult(np.eye(4), "go")]
+    cfg = RegistrationConfig(voxel_size=0.05, hypothesis_min_fitness_ratio=0.0)
+    assert pipeline._best_outcome(K, score_K, K, outcomes, cfg) == 0  # -0.05 beats -0.1 (as products: -0.045 < -0.03)
