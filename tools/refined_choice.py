@@ -31,7 +31,7 @@ from bench_jobs import add_arguments, pair_jobs
 
 _seen: dict = {}
 _best_outcome = pipeline._best_outcome
-RULES = ("default", "structure_x_fitness", "structure_plus_fitness", "structure_normals", "fitness_free")
+RULES = ("structure", "structure_x_fitness", "structure_plus_fitness", "structure_normals", "fitness_free")
 
 
 def _keep_outcomes(K, score_K, L, outcomes, cfg):
@@ -72,7 +72,7 @@ def pick(row: dict, rule: str, ratio: float | None = None) -> int:
     hypothesis_min_fitness_ratio, the pipeline's floor)."""
     ratio = row.get("ratio", 0.5) if ratio is None else ratio
     fit, sf = np.asarray(row["fitness"]), np.asarray(row["structure_free"])
-    score = {"default": sf, "structure_x_fitness": sf * fit, "structure_plus_fitness": sf + fit,
+    score = {"structure": sf, "structure_x_fitness": sf * fit, "structure_plus_fitness": sf + fit,
              "structure_normals": np.asarray(row["structure_normals"]),
              "fitness_free": np.asarray(row["fitness_free"])}[rule].copy()
     score[fit < ratio * fit.max()] = -np.inf
@@ -94,9 +94,12 @@ def report(rows: list[dict], ratios: list[float] | None = None) -> str:
                      for r in by_set[n]) for n in names]
         lines.append(f"| {rule} (pre-depth-bias) | " + " | ".join(map(str, cells)) + " |")
     for ratio in ratios or []:
-        cells = [sum(ok(r["errors"][pick(r, "default", ratio)], r["thresholds"]) if "errors" in r
+        cells = [sum(ok(r["errors"][pick(r, "structure", ratio)], r["thresholds"]) if "errors" in r
                      else ok(r["final"], r["thresholds"]) for r in by_set[n]) for n in names]
-        lines.append(f"| default, fitness floor {ratio:g} (pre-depth-bias) | " + " | ".join(map(str, cells)) + " |")
+        lines.append(f"| structure, fitness floor {ratio:g} (pre-depth-bias) | " + " | ".join(map(str, cells)) + " |")
+    lines.append("| the run's own choice (pre-depth-bias) | " + " | ".join(
+        str(sum(ok(r["errors"][r["chosen"]], r["thresholds"]) if "errors" in r else ok(r["final"], r["thresholds"])
+                for r in by_set[n])) for n in names) + " |")
     lines.append("| final result | " + " | ".join(str(sum(ok(r["final"], r["thresholds"]) for r in by_set[n]))
                                             for n in names) + " |")
     lines.append("| oracle (any outcome right) | " + " | ".join(
@@ -105,7 +108,8 @@ def report(rows: list[dict], ratios: list[float] | None = None) -> str:
 
 
 def main() -> None:
-    """Run the pairs (or only report an existing file) and print the table."""
+    """Run the pairs (or only report an existing file) and print the table ("structure" is the choice's rule without
+    hypothesis_times_fitness; "structure_x_fitness" the plain product)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(ap, "out/refined_choice.jsonl")
     ap.add_argument("--report", action="store_true", help="only print the table of an existing --out file")
