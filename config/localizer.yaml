@@ -133,7 +133,7 @@ fflogo_localizer:
       odometry_bridge_max_distance: 5.0  # LocalizerConfig.odometry_bridge_max_distance (see its comment in fflogo_core)
       odometry_bridge_error: 0.05  # LocalizerConfig.odometry_bridge_error (see its comment in fflogo_core)
       odometry_bridge_floor: 0.15  # LocalizerConfig.odometry_bridge_floor (see its comment in fflogo_core)
-      global_method: "planar"  # global localization: 'ff_logo' (FF on every map crop) or 'planar' (correlative search)
+      global_method: "planar"  # global localization: 'planar' (correlative search), 'ff_logo' (FF on every map crop) or 'planar+ff' (both)
       planar_base_height: 0.0  # LocalizerConfig.planar_base_height (see its comment in fflogo_core)
       global_min_fitness: 0.55  # LocalizerConfig.global_min_fitness (see its comment in fflogo_core)
       global_ambiguity_ratio: 0.85  # LocalizerConfig.global_ambiguity_ratio (see its comment in fflogo_core)
@@ -148,6 +148,7 @@ fflogo_localizer:
       global_min_crop_points: 500  # global localization: skip candidate crops with fewer map points
       global_max_candidates: 64  # global localization: most candidate crops tried per frame
       global_ff_hypotheses: 3  # global localization: FF coarse poses per map crop
+      global_ff_upright: false  # LocalizerConfig.global_ff_upright (see its comment in fflogo_core)
       global_polish_top: 8  # global localization: ICP-polish only this many best-ranked FF poses
       global_initial_pose_radius: 3.0  # crop radius (m) around an initial pose
       global_top_k: 0  # global localization: FF-LOGO on up to this many best-ranked crops

@@ -148,7 +148,7 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "logo_patch_points": "LOGO per frame: most points per key-region patch ICP (0 = all)",
     "max_speed": "jump limit grows by this speed (m/s) times the time since the last accepted pose",
     "max_yaw_rate_deg": "rotation jump limit grows by this rate (deg/s) times the time since the last accepted pose",
-    "global_method": "global localization: 'ff_logo' (FF on every map crop) or 'planar' (correlative search)",
+    "global_method": "global localization: 'planar' (correlative search), 'ff_logo' (FF on every map crop) or 'planar+ff' (both)",
     "fallback_spin_step_deg": "fallback 'ff' also tries the prediction turned in place by multiples of this (deg; 0 = off)",
     "reacquire_gap": "a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction",
     "reacquire_max_radius": "largest radius (m) of that search",

@@ -684,3 +684,30 @@ def test_after_a_bridged_loss_poses_must_agree_with_the_odometrys_dead_reckoning
     assert rejected and rejected[0] <= 16  # 0.15 m floor: 4-5 frames of 4 cm
     assert all(not (s[0] == "tracking" and s[2] > 0.3) for s in seen)
     assert seen[-1][0] == "tracking"  # a whole-map search placed it again: the dead reckoning bounds nothing after it
+
+
+@pytest.mark.parametrize("upright", [True, False])
+def test_planar_plus_ff_global_search_localizes_the_start(localizer_factory, scene: SyntheticScene, upright: bool) -> None:
+    """global_method 'planar+ff' (the planar search's hypotheses next to FF's on the map crops, upright or 6-DoF)
+    places the first frames of a drive and tracks on (FF alone does not in this small room: too few true matches)."""
+    loc = localizer_factory(global_method="planar+ff", global_ff_upright=upright)
+    res = _run(loc, scene, drive(scene.size, 8))
+    first = next((i for i, (e, _, _) in enumerate(res) if e.accepted), None)
+    assert first is not None and first < 4 and res[first][0].mode == "global"
+    assert all(e.accepted and te < 0.05 for e, te, _ in res[first:])
+
+
+@pytest.mark.parametrize("method,sources", [("planar", {"planar"}), ("ff_logo", {"ff"}), ("planar+ff", {"planar", "ff"})])
+def test_the_global_search_asks_the_sources_its_method_names(localizer_factory, scene: SyntheticScene,
+                                                               monkeypatch: pytest.MonkeyPatch, method: str,
+                                                               sources: set[str]) -> None:
+    loc = localizer_factory(global_method=method, global_ff_upright=True)
+    gl, calls = loc.global_localizer, []
+    ff_seeds = gl._ff_seeds
+    monkeypatch.setattr(gl, "_ff_seeds", lambda *a, **k: calls.append("ff") or ff_seeds(*a, **k))
+    if method != "ff_logo":
+        planar_search = gl.planar().search
+        monkeypatch.setattr(gl.planar(), "search", lambda *a, **k: calls.append("planar") or planar_search(*a, **k))
+    stamp, T = drive(scene.size, 1)[0]
+    loc.process(scene.frame(T, np.random.default_rng(3)), stamp)
+    assert set(calls) == sources

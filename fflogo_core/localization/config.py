@@ -9,7 +9,7 @@ import numpy as np
 from ..config import RegistrationConfig, check_choices, reject_unknown_keys
 
 TrackingRefiner = Literal["ff_logo", "icp", "logo"]
-GlobalMethod = Literal["ff_logo", "planar"]
+GlobalMethod = Literal["ff_logo", "planar", "planar+ff"]
 FallbackMethod = Literal["ff", "planar", "ff_logo", "none"]
 
 
@@ -228,8 +228,9 @@ class LocalizerConfig:
     # --- global localization --------------------------------------------------------------------------------------
     # Hypotheses: 'planar' (default) = gravity-aligned correlative search (wheeled-robot prior: roll = pitch = 0,
     # base_link planar_base_height above the floor); 'ff_logo' = FF of the frame against the cached descriptors of
-    # each grid crop (no prior). Either way ICP polishes each hypothesis in all 6 DoF. 'planar' stays the default:
-    # measured on the demo drive, 'ff_logo' accepted poses 3.7 m off and took 3 s per search (BENCHMARKS.md).
+    # each grid crop (no prior); 'planar+ff' = both sources' hypotheses, side by side. Either way ICP polishes each
+    # hypothesis in all 6 DoF. 'planar' stays the default: measured on the demo drive, 'ff_logo' accepted poses 3.7 m
+    # off and took 3 s per search; upright FF and 'planar+ff' are measured in BENCHMARKS.md.
     global_method: GlobalMethod = "planar"
     planar_base_height: float = 0.0
     # Stricter than tracking: a global pose has no prediction to agree with, so it must explain more of the frame.
@@ -274,6 +275,9 @@ class LocalizerConfig:
     global_min_crop_points: int = 500
     global_max_candidates: int = 64
     global_ff_hypotheses: int = 3
+    # 'ff_logo': the crops' coarse poses upright (yaw + translation voted by pairs of matches, upright.py: a wheeled
+    # robot's base stays level with the map), instead of 6-DoF consistency groups
+    global_ff_upright: bool = False
     global_polish_top: int = 8
     # Search radius around an initial pose (RViz "2D Pose Estimate" clicks are rarely better than 1-2 m).
     global_initial_pose_radius: float = 3.0

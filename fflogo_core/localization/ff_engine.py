@@ -25,6 +25,7 @@ from ..config import RegistrationConfig
 from ..geometry import transform_points
 from ..matching import mutual_topk, normalize_features
 from .descriptors import Described, MapDescriptors, describe_points
+from .upright import upright_hypotheses
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +63,10 @@ class FFEngine:
             log.debug("FF: frame not described: %s", exc)
             return None
 
-    def hypotheses(self, frame: Described, center: np.ndarray, radius: float, limit: int) -> list[np.ndarray]:
-        """Distinct coarse poses T_map_base of the frame against the map crop (center, radius), best loss first."""
+    def hypotheses(self, frame: Described, center: np.ndarray, radius: float, limit: int,
+                   upright: bool = False) -> list[np.ndarray]:
+        """Distinct coarse poses T_map_base of the frame against the map crop (center, radius), best loss first
+        (upright: yaw + translation only, voted by pairs of matches, most inliers first; upright.py)."""
         crop = self.map.crop(center, radius)
         if len(crop) < 3 or len(frame) < 3:
             return []
@@ -72,6 +75,8 @@ class FFEngine:
         if len(corr) < 3:
             return []
         src, dst = frame.points[corr.source_idx], crop.points[corr.target_idx]
+        if upright:
+            return upright_hypotheses(src, dst, cfg.coarse_inlier_factor * cfg.voxel_size, limit)
         return coarse_candidates(src, dst, cfg.coarse_inlier_factor * cfg.voxel_size, cfg, limit)
 
     def tracking_hypotheses(self, frame: Described, prediction: np.ndarray, limit: int) -> list[np.ndarray]:

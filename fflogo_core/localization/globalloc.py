@@ -6,6 +6,7 @@ Hypothesis sources (`global_method`):
 - 'ff_logo' (no prior): the map is cut into crops of radius `global_crop_radius` around a grid of XY positions; FF
   of the frame against each crop's cached descriptors (ff_engine.py) gives `global_ff_hypotheses` coarse poses per
   crop.
+- 'planar+ff': the hypotheses of both, polished and gated together.
 With an initial pose, the initial pose itself is a hypothesis and the search is limited to
 `global_initial_pose_radius` around it. FF-LOGO (`register_fn`) runs on the crop under the best hypotheses'
 footprint (or around the initial pose) for up to `global_top_k` crops. Every hypothesis is polished by
@@ -60,17 +61,17 @@ class GlobalLocalizer:
                  engine: FFEngine | None = None) -> None:
         """Keep the map, the FF engine ('ff_logo') and backend; search structures are built on first use (or by
         prepare())."""
-        if config.global_method == "ff_logo" and engine is None:
-            raise ValueError("global_method 'ff_logo' needs the FF engine (map descriptors)")
+        if config.global_method in ("ff_logo", "planar+ff") and engine is None:
+            raise ValueError(f"global_method {config.global_method!r} needs the FF engine (map descriptors)")
         self.map, self.cfg, self.register_fn, self.engine = lmap, config, register_fn, engine
         self._centers: np.ndarray | None = None
         self._planar: PlanarSearch | None = None
 
     def prepare(self) -> None:
         """Build the search structures now (start-up) instead of at the first global localization."""
-        if self.cfg.global_method == "planar":
+        if self.cfg.global_method != "ff_logo":
             self.planar()
-        else:
+        if self.cfg.global_method != "planar":
             self.centers()
 
     @property
@@ -140,11 +141,11 @@ class GlobalLocalizer:
         c = self.cfg
         radius = c.global_initial_pose_radius if radius is None else radius
         seeds: list[np.ndarray] = [] if initial_pose is None else [initial_pose]
-        if c.global_method == "planar":
+        if c.global_method != "ff_logo":
             coarse = self._coarse_frame(fine_points)
             center = None if initial_pose is None else initial_pose[:3, 3]
             seeds += [T for _, T in self.planar().search(coarse.points, coarse.weights, center, radius)]
-        elif ff_frame is not None:
+        if c.global_method != "planar" and ff_frame is not None:
             seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
         hyps = self.polish_all(frame, seeds, polish_points)
         return hyps + self._ff_logo(fine_points, frame, hyps, initial_pose)
@@ -205,7 +206,8 @@ class GlobalLocalizer:
         else:
             reach = float(np.linalg.norm(frame.points, axis=1).max(initial=0.0))
             crops = [(initial_pose[:3, 3], radius + reach)]
-        seeds = [T for center, radius in crops for T in self.engine.hypotheses(ff_frame, center, radius, c.global_ff_hypotheses)]
+        seeds = [T for center, radius in crops
+                 for T in self.engine.hypotheses(ff_frame, center, radius, c.global_ff_hypotheses, c.global_ff_upright)]
         return self._ranked(seeds, frame, c.global_polish_top)
 
     def _ff_logo(self, fine_points: np.ndarray, frame: FramePoints, hyps: list[Alignment], initial_pose: np.ndarray | None) -> list[Alignment]:

@@ -150,7 +150,7 @@ class Localizer:
         self.register_fn = register_fn or default_register_fn(c.registration, (camera, map_view))
         self.engine: FFEngine | None = None
         self.descriptor_cache_status, self.descriptor_seconds = "off", 0.0
-        if "ff_logo" in (c.tracking_refiner, c.global_method) or c.fallback == "ff":
+        if "ff_logo" in (c.tracking_refiner, c.global_method) or c.fallback == "ff" or c.global_method == "planar+ff":
             ff_reg = c.registration if c.ff_voxel is None else replace(c.registration, feature_voxel_size=c.ff_voxel)
             descriptors, self.descriptor_cache_status, self.descriptor_seconds = load_or_build(
                 map_points, ff_reg, descriptor_cache, c.map_tile, map_view)
@@ -361,8 +361,9 @@ class Localizer:
         return self._ff_memo[1]
 
     def _search_ff(self, frame: FramePoints) -> Described | None:
-        """The frame's FF descriptors when the global search uses them ('ff_logo'), else None (not computed)."""
-        return self._ff_frame(frame) if self.cfg.global_method == "ff_logo" else None
+        """The frame's FF descriptors when the global search uses them ('ff_logo', 'planar+ff'), else None (not
+        computed)."""
+        return self._ff_frame(frame) if self.cfg.global_method != "planar" else None
 
     def _jump_limits(self, stamp: float) -> tuple[float, float]:
         """Tracking jump limits (m, deg), widened to what max_speed / max_yaw_rate_deg allow since the last pose."""
