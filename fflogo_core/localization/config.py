@@ -275,7 +275,7 @@ class LocalizerConfig:
     global_min_crop_points: int = 500
     global_max_candidates: int = 64
     global_ff_hypotheses: int = 3
-    # 'ff_logo': the crops' coarse poses upright (yaw + translation voted by pairs of matches, upright.py: a wheeled
+    # 'ff_logo' and 'planar+ff': the crops' coarse poses upright (yaw + translation voted by pairs of matches, upright.py: a wheeled
     # robot's base stays level with the map), instead of 6-DoF consistency groups
     global_ff_upright: bool = False
     global_polish_top: int = 8

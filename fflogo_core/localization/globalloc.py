@@ -61,7 +61,7 @@ class GlobalLocalizer:
                  engine: FFEngine | None = None) -> None:
         """Keep the map, the FF engine ('ff_logo') and backend; search structures are built on first use (or by
         prepare())."""
-        if config.global_method in ("ff_logo", "planar+ff") and engine is None:
+        if config.global_method != "planar" and engine is None:
             raise ValueError(f"global_method {config.global_method!r} needs the FF engine (map descriptors)")
         self.map, self.cfg, self.register_fn, self.engine = lmap, config, register_fn, engine
         self._centers: np.ndarray | None = None

@@ -150,7 +150,7 @@ class Localizer:
         self.register_fn = register_fn or default_register_fn(c.registration, (camera, map_view))
         self.engine: FFEngine | None = None
         self.descriptor_cache_status, self.descriptor_seconds = "off", 0.0
-        if "ff_logo" in (c.tracking_refiner, c.global_method) or c.fallback == "ff" or c.global_method == "planar+ff":
+        if c.tracking_refiner == "ff_logo" or c.global_method != "planar" or c.fallback == "ff":
             ff_reg = c.registration if c.ff_voxel is None else replace(c.registration, feature_voxel_size=c.ff_voxel)
             descriptors, self.descriptor_cache_status, self.descriptor_seconds = load_or_build(
                 map_points, ff_reg, descriptor_cache, c.map_tile, map_view)

@@ -11,14 +11,15 @@ height difference.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from ..geometry import make_transform
+from ..geometry import make_transform, transform_points
+from .gating import pose_jump
 
 
 def yaw_matrix(yaw: float) -> np.ndarray:
     """Rotation about z by yaw (radians)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rotation.from_rotvec([0.0, 0.0, yaw]).as_matrix()
 
 
 def fit_upright(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -59,7 +60,7 @@ def upright_hypotheses(src: np.ndarray, dst: np.ndarray, inlier_distance: float,
     t = dst[i] - np.stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1], p[:, 2]], axis=1)
     yaw_bin = np.radians(yaw_bin_deg)
     keys = np.column_stack([np.floor(np.mod(yaw, 2.0 * np.pi) / yaw_bin), np.floor(t / inlier_distance)]).astype(np.int64)
-    cells, inverse, votes = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    _, inverse, votes = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     kept: list[tuple[int, np.ndarray]] = []
     for cell in np.argsort(-votes, kind="stable")[: 8 * limit]:
@@ -68,22 +69,15 @@ def upright_hypotheses(src: np.ndarray, dst: np.ndarray, inlier_distance: float,
         members = inverse == cell
         ang = np.arctan2(np.sin(yaw[members]).mean(), np.cos(yaw[members]).mean())
         T = make_transform(yaw_matrix(ang), np.median(t[members], axis=0))
-        inliers = np.zeros(n, dtype=bool)
         for _ in range(2):
-            moved = src @ T[:3, :3].T + T[:3, 3]
-            inliers = np.linalg.norm(moved - dst, axis=1) < inlier_distance
+            inliers = np.linalg.norm(transform_points(T, src) - dst, axis=1) < inlier_distance
             if inliers.sum() < 2:
                 break
             T = fit_upright(src[inliers], dst[inliers])
         count = int(inliers.sum())
-        if any(np.linalg.norm(T[:3, 3] - K[:3, 3]) < apart and _yaw_between(T, K) < distinct_yaw_deg for _, K in kept):
+        if any(d < apart and r < distinct_yaw_deg for d, r in (pose_jump(T, K) for _, K in kept)):  # upright: |dt|, |dyaw|
             continue
         kept.append((count, T))
     kept.sort(key=lambda item: -item[0])
     return [T for _, T in kept[:limit]]
 
-
-def _yaw_between(A: np.ndarray, B: np.ndarray) -> float:
-    """Absolute yaw difference of two upright poses (degrees)."""
-    d = np.arctan2(A[1, 0], A[0, 0]) - np.arctan2(B[1, 0], B[0, 0])
-    return float(abs(np.degrees(np.arctan2(np.sin(d), np.cos(d)))))
