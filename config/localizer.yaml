@@ -171,6 +171,7 @@ fflogo_localizer:
       num_correspondences: 3000  # FF correspondences budget
       max_match_points: 50000  # RegistrationConfig.max_match_points (see its comment in fflogo_core)
       mutual_topk: 0  # RegistrationConfig.mutual_topk (see its comment in fflogo_core) (0 = None)
+      mutual_topk_source: 0  # RegistrationConfig.mutual_topk_source (see its comment in fflogo_core) (0 = None)
       min_mutual_matches: 30  # RegistrationConfig.min_mutual_matches (see its comment in fflogo_core)
       coarse_method: "multi"  # coarse pose: 'multi' (verified hypotheses), 'ransac' or 'lgr' (one T_c)
       coarse_inlier_factor: 1.5  # RegistrationConfig.coarse_inlier_factor (see its comment in fflogo_core)

@@ -120,6 +120,11 @@ class RegistrationConfig:
     # huge clouds: a random 5000 of a LiDAR target's 9-17k FF-grid points lost KITTI-SL 5 pairs (BENCHMARKS.md)
     max_match_points: int = 50_000
     mutual_topk: int | None = None  # None: the paper's schedule for num_correspondences
+    # beyond the paper: each source point's list of target matches is this long (None: mutual_topk, symmetric), the
+    # target's lists stay mutual_topk long, and the pairs only the longer list finds come after the symmetric ones.
+    # A stereo source has 5-60x fewer FF points than the LiDAR target, so its true partner competes with far more
+    # look-alikes than the target point's does
+    mutual_topk_source: int | None = None
     min_mutual_matches: int = 30  # fewer mutual matches -> top up with one-sided best matches
     coarse_method: CoarseKind = "multi"  # ransac: one T_c (the paper's estimator left open); multi: verified hypotheses
     coarse_inlier_factor: float = 1.5  # inlier distance = factor * voxel_size

@@ -61,30 +61,36 @@ def _topk_rows(a: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.nda
 
 
 def mutual_topk(
-    desc_src: np.ndarray, desc_tgt: np.ndarray, k: int = 1, max_correspondences: int = 1000, min_mutual: int = 0
+    desc_src: np.ndarray, desc_tgt: np.ndarray, k: int = 1, max_correspondences: int = 1000, min_mutual: int = 0,
+    k_source: int | None = None,
 ) -> Correspondences:
     """Pairs (i, j) where j is in i's top-k and i in j's top-k, best max_correspondences by s_ij.
 
-    When fewer than min_mutual pairs are mutual, the best one-sided (source -> target top-1) matches top the set up.
+    With k_source > k, pairs where j is only in i's top-k_source (and i in j's top-k) come after all of those, best
+    first, up to max_correspondences. When fewer than min_mutual pairs are mutual, the best one-sided (source ->
+    target top-1) matches top the set up.
     """
     if len(desc_src) == 0 or len(desc_tgt) == 0:
         raise ValueError("cannot match empty feature sets")
     if desc_src.shape[1] != desc_tgt.shape[1]:
         raise ValueError(f"descriptor sizes differ: {desc_src.shape[1]} vs {desc_tgt.shape[1]}")
     h_s, h_t = normalize_features(desc_src), normalize_features(desc_tgt)
-    row_idx, row_val = _topk_rows(h_s, h_t, k)
+    row_idx, row_val = _topk_rows(h_s, h_t, k if k_source is None else max(k_source, 1))
     col_idx, _ = _topk_rows(h_t, h_s, k)
     src = np.repeat(np.arange(len(h_s)), row_idx.shape[1])
     tgt = row_idx.ravel()
     val = row_val.ravel()
     mutual = (col_idx[tgt] == src[:, None]).any(axis=1)
+    rank = np.tile(np.arange(row_idx.shape[1]), len(h_s))  # place of j in i's list
     keep_src, keep_tgt, keep_val = src[mutual], tgt[mutual], val[mutual]
+    keep_late = rank[mutual] >= k  # only in the longer source list: ranked after the symmetric pairs
     if len(keep_src) < min_mutual:
-        extra = ~mutual & (np.tile(np.arange(row_idx.shape[1]), len(h_s)) == 0)
+        extra = ~mutual & (rank == 0)
         order = np.argsort(-val[extra], kind="stable")[: min_mutual - len(keep_src)]
         keep_src = np.concatenate([keep_src, src[extra][order]])
         keep_tgt = np.concatenate([keep_tgt, tgt[extra][order]])
         keep_val = np.concatenate([keep_val, val[extra][order]])
+        keep_late = np.concatenate([keep_late, np.zeros(len(order), dtype=bool)])
         log.debug("only %d mutual matches; topped up to %d with one-sided matches", int(mutual.sum()), len(keep_src))
-    order = np.argsort(-keep_val, kind="stable")[:max_correspondences]
+    order = np.lexsort((-keep_val, keep_late))[:max_correspondences]
     return Correspondences(keep_src[order], keep_tgt[order], keep_val[order])

@@ -210,7 +210,8 @@ def _matches(feats_s: Features, feats_t: Features, cfg: RegistrationConfig, rng:
     sel_s = _subset(len(feats_s.points), cfg.max_match_points, rng)
     sel_t = _subset(len(feats_t.points), cfg.max_match_points, rng)
     corr = mutual_topk(
-        feats_s.descriptors[sel_s], feats_t.descriptors[sel_t], cfg.topk, cfg.num_correspondences, cfg.min_mutual_matches
+        feats_s.descriptors[sel_s], feats_t.descriptors[sel_t], cfg.topk, cfg.num_correspondences, cfg.min_mutual_matches,
+        cfg.mutual_topk_source,
     )
     return feats_s.points[sel_s][corr.source_idx], feats_t.points[sel_t][corr.target_idx]
 

@@ -73,6 +73,28 @@ def test_mutual_topk_is_the_same_in_narrow_chunks(monkeypatch: pytest.MonkeyPatc
     assert np.array_equal(whole.source_idx, chunked.source_idx) and np.array_equal(whole.target_idx, chunked.target_idx)
 
 
+def test_a_longer_source_list_keeps_a_true_match_that_look_alikes_crowd_out() -> None:
+    """A small source against a large target with near look-alikes: symmetric mutual top-k drops the true partner,
+    a longer source-side list (k_source) adds it after the symmetric pairs; the target side still filters."""
+    rng = np.random.default_rng(3)
+    src = rng.normal(size=(5, 32))
+    true = src[0] + 0.06 * rng.normal(size=32)  # the true partner of source point 0
+    looks = src[0] + 0.03 * rng.normal(size=(6, 32))  # target points that look more like it than its partner does
+    tgt = np.vstack([looks, true, rng.normal(size=(300, 32))])
+    symmetric = mutual_topk(src, tgt, k=2, max_correspondences=100)
+    assert 6 not in symmetric.target_idx
+    corr = mutual_topk(src, tgt, k=2, max_correspondences=100, k_source=10)
+    assert len(corr) > len(symmetric)
+    # the symmetric pairs come first, so a budget of their number gives exactly them
+    first = mutual_topk(src, tgt, k=2, max_correspondences=len(symmetric), k_source=10)
+    assert np.array_equal(first.source_idx, symmetric.source_idx) and np.array_equal(first.target_idx, symmetric.target_idx)
+    pairs = set(zip(corr.source_idx.tolist(), corr.target_idx.tolist()))
+    assert (0, 6) in pairs
+    # a target point stays matched only to a source point in its own top-2, however long the source's list
+    for i, j in pairs:
+        assert i in np.argsort(-(normalize_features(tgt[j:j + 1]) @ normalize_features(src).T)[0])[:2]
+
+
 def test_fps_starts_at_centroid_and_spreads() -> None:
     """First key point is the point nearest the centroid; the rest are farther apart than random picks."""
     rng = np.random.default_rng(2)
