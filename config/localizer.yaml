@@ -184,7 +184,7 @@ fflogo_localizer:
       coarse_hypotheses: 32  # RegistrationConfig.coarse_hypotheses (see its comment in fflogo_core)
       coarse_fitness_candidates: 0  # RegistrationConfig.coarse_fitness_candidates (see its comment in fflogo_core)
       coarse_fitness_points: 300  # RegistrationConfig.coarse_fitness_points (see its comment in fflogo_core)
-      coarse_ransac_candidate: true  # RegistrationConfig.coarse_ransac_candidate (see its comment in fflogo_core)
+      coarse_ransac_candidate: false  # RegistrationConfig.coarse_ransac_candidate (see its comment in fflogo_core)
       distinct_rotation_deg: 5.0  # RegistrationConfig.distinct_rotation_deg (see its comment in fflogo_core)
       distinct_translation_factor: 3.0  # RegistrationConfig.distinct_translation_factor (see its comment in fflogo_core)
       coarse_polish_iterations: 10  # RegistrationConfig.coarse_polish_iterations (see its comment in fflogo_core)

@@ -141,7 +141,10 @@ class RegistrationConfig:
     # seeds) the simulated pairs went 155 -> 160 of 200 and real KITTI-SL 66 -> 54 of 68 (BENCHMARKS.md)
     coarse_fitness_candidates: int = 0
     coarse_fitness_points: int = 300  # the quick fitness's source: this many FF-grid points, evenly thinned
-    coarse_ransac_candidate: bool = True  # RANSAC's T_c is one of the candidates
+    # Open3D's correspondence RANSAC's T_c as one more candidate. Off since 2026-12-24: KITTI-SL 65 -> 66 of 68 (57 -> 58
+    # at the paper's 0.3 m), simulated 156 -> 157, 0.3-0.7 s less per pair; its parallel draws differ with the OpenMP
+    # thread count, so with it a seeded result depends on the machine (BENCHMARKS.md, "Coarse candidates without RANSAC")
+    coarse_ransac_candidate: bool = False
     distinct_rotation_deg: float = 5.0  # candidates closer than this and distinct_translation_factor x voxel merge
     distinct_translation_factor: float = 3.0
     # each candidate gets this many point-to-plane ICP iterations on the FF grid before it is scored (0 = off); 10

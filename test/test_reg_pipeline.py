@@ -105,3 +105,37 @@ def test_real_kitti_moved_source_registers_with_its_viewpoint() -> None:
                    source_viewpoint=pair.source_viewpoint)
     re, te = registration_errors(res.transformation, pair.T_source_to_target)
     assert re < 5.0 and te < 2.0, (re, te, res.refine_method)
+
+
+_SEEDED_RUN = """
+import json, sys
+sys.path.insert(0, {test_dir!r})
+import numpy as np
+from fflogo_core import RegistrationConfig, register
+from test_reg_helpers import scene_pair
+source, target, _ = scene_pair(2)
+res = register(source, target, RegistrationConfig(seed=0))
+print(json.dumps({{"coarse": [np.asarray(T).tolist() for T in res.coarse_hypotheses],
+                  "final": np.asarray(res.transformation).tolist()}}))
+"""
+
+
+def test_a_seeded_register_gives_the_same_poses_with_one_and_two_threads() -> None:
+    """The default pipeline's coarse candidates and pose do not depend on the OpenMP thread count (Open3D's parallel
+    correspondence RANSAC draws differently per thread count, so its candidate is off by default): a seeded run
+    gives the same result on any machine."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = _SEEDED_RUN.format(test_dir=str(Path(__file__).resolve().parent))
+    out = []
+    for threads in ("1", "2"):
+        env = {**os.environ, "OMP_NUM_THREADS": threads}
+        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        out.append(json.loads(run.stdout.strip().splitlines()[-1]))
+    assert len(out[0]["coarse"]) == len(out[1]["coarse"]) > 1
+    np.testing.assert_allclose(np.array(out[0]["coarse"]), np.array(out[1]["coarse"]), atol=1e-6)
+    np.testing.assert_allclose(np.array(out[0]["final"]), np.array(out[1]["final"]), atol=1e-6)
