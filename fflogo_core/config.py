@@ -122,8 +122,9 @@ class RegistrationConfig:
     mutual_topk: int | None = None  # None: the paper's schedule for num_correspondences
     # beyond the paper: each source point's list of target matches is this long (None: mutual_topk, symmetric), the
     # target's lists stay mutual_topk long, and the pairs only the longer list finds come after the symmetric ones.
-    # A stereo source has 5-60x fewer FF points than the LiDAR target, so its true partner competes with far more
-    # look-alikes than the target point's does
+    # A stereo source has 1.8-200x (median 5x) fewer FF points than the LiDAR target on the simulated pairs, so its
+    # true partner competes with far more look-alikes. With 10: more true matches, but KITTI-SL 65 -> 64 of 68 and
+    # the simulated pairs 156 -> 152 (BENCHMARKS.md, "a longer match list on the stereo side")
     mutual_topk_source: int | None = None
     min_mutual_matches: int = 30  # fewer mutual matches -> top up with one-sided best matches
     coarse_method: CoarseKind = "multi"  # ransac: one T_c (the paper's estimator left open); multi: verified hypotheses
