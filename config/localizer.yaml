@@ -210,6 +210,7 @@ fflogo_localizer:
       feature_coupled_factor: 3.0  # RegistrationConfig.feature_coupled_factor (see its comment in fflogo_core)
       min_coupled_inliers: 10  # RegistrationConfig.min_coupled_inliers (see its comment in fflogo_core)
       min_coupled_points: 200  # RegistrationConfig.min_coupled_points (see its comment in fflogo_core)
+      logo_patch_target: "coupled"  # RegistrationConfig.logo_patch_target (see its comment in fflogo_core)
       num_keypoints: 8  # RegistrationConfig.num_keypoints (see its comment in fflogo_core)
       patch_radius_factor: 1.5  # RegistrationConfig.patch_radius_factor (see its comment in fflogo_core)
       min_patch_points: 30  # RegistrationConfig.min_patch_points (see its comment in fflogo_core)

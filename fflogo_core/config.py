@@ -11,6 +11,7 @@ RefineKind = Literal["logo", "go", "none"]
 CoarseKind = Literal["ransac", "lgr", "multi"]
 ScoreKind = Literal["fitness", "structure"]
 TargetSetKind = Literal["coupled", "all"]
+PatchTargetKind = Literal["coupled", "all", "fallback"]
 FallbackKind = Literal["go", "coarse"]
 DegeneracyAction = Literal["drop", "weight"]
 DepthBiasKind = Literal["auto", "disparity", "near", "off"]
@@ -194,6 +195,11 @@ class RegistrationConfig:
     feature_coupled_factor: float = 3.0  # L~ radius around inlier target points, x voxel_size (pipeline docstring)
     min_coupled_inliers: int = 10  # fewer inlier correspondences under T_c -> L~ = all target points
     min_coupled_points: int = 200  # smaller L~ -> L~ = all target points
+    # what LOGO's local patches register against: "coupled" L~ (GO's set), "all" of L^, or "fallback": L~, and L^
+    # when fewer than 3 patches are usable against L~; GO (alone, LOGO's polish or fallback) stays on L~ either way.
+    # Both pair for pair the same as coupled on KITTI-SL (66 / 58 at 0.3 m) and the simulated pairs (157), slower
+    # (BENCHMARKS.md, "Tried: LOGO's patches against all of L^")
+    logo_patch_target: PatchTargetKind = "coupled"
     # LOGO local
     num_keypoints: int = 8
     patch_radius_factor: float = 1.5

@@ -144,7 +144,8 @@ def register(
     couplings = [feature_coupled_target(L, dst_m[inlier_mask(T_h, src_m, dst_m, threshold)], cfg) for T_h in hyps]
     timings["coupling"] = time.perf_counter() - t
     t = time.perf_counter()
-    outcomes = [refine(K, L_h, T_h, cfg, score_target=L, score_source=score_K) for T_h, L_h in zip(hyps, couplings)]
+    outcomes = [refine(K, L_h, T_h, cfg, score_target=L, score_source=score_K, patch_target=L)
+                for T_h, L_h in zip(hyps, couplings)]
     best = 0
     biased = cfg.select_after_bias and len(outcomes) > 1
     if biased:  # each outcome gets its depth-bias fit before the choice, and is scored as corrected

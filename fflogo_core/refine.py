@@ -11,7 +11,7 @@ from .depth_bias import fit_depth_bias
 from .features.base import Cloud
 from .fusion import fuse_local_transforms
 from .geometry import invert, knn_search, rotation_error_deg, to_o3d, transform_points
-from .keyregions import key_regions
+from .keyregions import KeyRegions, key_regions
 from .verify import select_hypothesis
 
 log = logging.getLogger(__name__)
@@ -255,9 +255,12 @@ def fitness_of(source: Cloud, target: Cloud, T: np.ndarray, distance: float) -> 
 
 def refine_logo(
     source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig",  # noqa: F821
-    score_target: Cloud | None = None, score_source: Cloud | None = None,
+    score_target: Cloud | None = None, score_source: Cloud | None = None, patch_target: Cloud | None = None,
 ) -> RefineResult:
     """LOGO: n FPS key regions of K^, point-to-plane ICP of each against L~ from T_init, fusion of the key points.
+
+    patch_target (default target) is what the patches register against, per config.logo_patch_target; GO passes use
+    target.
 
     With config.logo_select the fused T_f competes with every converged patch's own T_key,n (local hypotheses) on
     global fitness of score_source (default source) against score_target (L^; default target) and the best one
@@ -265,12 +268,14 @@ def refine_logo(
     scores below (1 - logo_guard_loss) x the pose it started from is undone.
     """
     regions = key_regions(source.points, config.num_keypoints, config.patch_radius_factor)
-    tgt_pcd = to_o3d(target.points, target.normals)
-    patches = [
-        refine_patch(source, patch, source.points[k], tgt_pcd, target.normals, T_init, config)
-        for k, patch in zip(regions.keypoint_idx, regions.patches)
-    ]
+    mode = config.logo_patch_target
+    patches = _patches(source, regions, patch_target if mode == "all" and patch_target is not None else target,
+                       T_init, config)
     usable = [p for p in patches if p.weight > 0.0]
+    if len(usable) < 3 and mode == "fallback" and patch_target is not None and patch_target is not target:
+        log.debug("LOGO: %d usable patches against L~; the patches again against L^", len(usable))
+        patches = _patches(source, regions, patch_target, T_init, config)
+        usable = [p for p in patches if p.weight > 0.0]
     log.debug("LOGO patches: %s", [p.status for p in patches])
     candidates: list[np.ndarray] = []
     labels: list[str] = []
@@ -302,6 +307,14 @@ def refine_logo(
     return RefineResult(T, method, patches)
 
 
+def _patches(source: Cloud, regions: KeyRegions, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig",  # noqa: F821
+             ) -> list[PatchResult]:
+    """Each key region of source refined against target from T_init (refine_patch)."""
+    tgt_pcd = to_o3d(target.points, target.normals)
+    return [refine_patch(source, patch, source.points[k], tgt_pcd, target.normals, T_init, config)
+            for k, patch in zip(regions.keypoint_idx, regions.patches)]
+
+
 def _guarded_go(source: Cloud, target: Cloud, T: np.ndarray, method: str, kept_method: str,
                 patches: list[PatchResult], overlap: tuple[Cloud, Cloud], config: "RegistrationConfig",  # noqa: F821
                 ) -> RefineResult:
@@ -324,11 +337,12 @@ _HYPOTHESIS_STATUSES = ("ok", "diverged")
 
 def refine(
     source: Cloud, target: Cloud, T_init: np.ndarray, config: "RegistrationConfig",  # noqa: F821
-    score_target: Cloud | None = None, score_source: Cloud | None = None,
+    score_target: Cloud | None = None, score_source: Cloud | None = None, patch_target: Cloud | None = None,
 ) -> RefineResult:
-    """Refine T_init with config.refine: logo, go, or none (returns T_init); score_* are LOGO's selection sets."""
+    """Refine T_init with config.refine: logo, go, or none (returns T_init); score_* are LOGO's selection sets,
+    patch_target its patches' other target (config.logo_patch_target)."""
     if config.refine == "logo":
-        return refine_logo(source, target, T_init, config, score_target, score_source)
+        return refine_logo(source, target, T_init, config, score_target, score_source, patch_target)
     if config.refine == "go":
         return refine_go(source, target, T_init, config)
     if config.refine == "none":

@@ -239,6 +239,32 @@ def test_logo_guard_undoes_a_go_pass_that_loses_the_overlap(scene_clouds, monkey
     assert re < 0.5 and te < 0.01, (re, te)
 
 
+def test_logo_patches_fall_back_to_all_of_the_target_when_the_coupled_set_holds_too_little(scene_clouds, monkeypatch
+                                                                                             ) -> None:
+    """An L~ of a few target points leaves no patch usable: "coupled" falls back to GO, "fallback" runs the patches
+    again against L^ and fuses them at the truth, "all" registers them against L^ at once; GO stays on L~."""
+    import fflogo_core.refine as refine_mod
+
+    K, L = scene_clouds
+    near = np.linalg.norm(L.points - L.points[0], axis=1) < 0.2
+    L_tilde = L.subset(near)
+    assert 5 < len(L_tilde.points) < 100
+    T_c = make_transform(Rotation.from_rotvec(np.radians(4.0) * np.array([0.3, -0.5, 0.81])).as_matrix(), [0.04, -0.03, 0.0])
+    base = dict(logo_select=False, logo_polish=False)
+    coupled = refine_logo(K, L_tilde, T_c, RegistrationConfig(logo_patch_target="coupled", **base), patch_target=L)
+    assert coupled.method == "logo->go" and not any(p.weight > 0.0 for p in coupled.patches)
+    for mode in ("fallback", "all"):
+        res = refine_logo(K, L_tilde, T_c, RegistrationConfig(logo_patch_target=mode, **base), patch_target=L)
+        re, te = registration_errors(res.transformation, np.eye(4))
+        assert res.method == "logo" and re < 0.5 and te < 0.01, (mode, res.method, re, te)
+    go_targets: list[int] = []
+    real_go = refine_mod.refine_go
+    monkeypatch.setattr(refine_mod, "refine_go", lambda s, t, *a: go_targets.append(len(t.points)) or real_go(s, t, *a))
+    polished = refine_logo(K, L_tilde, T_c, RegistrationConfig(logo_patch_target="fallback", logo_select=False),
+                           patch_target=L)
+    assert polished.method.startswith("logo") and go_targets == [len(L_tilde.points)]
+
+
 def test_select_hypothesis_prefers_the_best_global_fit(scene_clouds) -> None:
     """Of three candidate poses, the global-fitness selection picks the true one (identity), not the perturbed ones."""
     K, L = scene_clouds
