@@ -94,3 +94,28 @@ def test_street_has_ground_everywhere_under_its_footprint():
         t, _, _ = scene.cast(origins, np.tile([0.0, 0.0, -1.0], (1600, 1)))
         assert np.isfinite(t).all(), f"seed {seed}: {int((~np.isfinite(t)).sum())} of 1600 rays fall through"
         assert (origins[:, 2] - t).min() > -0.1
+
+
+
+def test_sidewalk_trees_not_planted_leave_the_rest_of_the_street_as_it_was():
+    """sidewalk_tree_share only drops sidewalk trees: every triangle of the street without them (road, cars,
+    facades, yard trees) is one of the street with them, and what is dropped is canopy and trunks (the default
+    plants none)."""
+    from collections import Counter
+
+    from fflogo_core.sim.scenes import SceneConfig
+
+    def triangles(scene) -> Counter:
+        v, t = np.asarray(scene.mesh.vertices), np.asarray(scene.mesh.triangles)
+        return Counter(map(tuple, np.round(v[t].reshape(len(t), 9), 6)))
+
+    assert SceneConfig().sidewalk_tree_share == 0.0
+    seed = 4_000_002
+    full = triangles(generate_scene(seed, "street", SceneConfig(sidewalk_tree_share=1.0)))
+    bare = triangles(generate_scene(seed, "street", SceneConfig(sidewalk_tree_share=0.0)))
+    assert not bare - full  # nothing new, nothing moved
+    dropped = np.array(list((full - bare).elements())).reshape(-1, 3, 3)
+    assert len(dropped) >= 2 * 48  # at least two trees (a trunk and its clumps)
+    assert dropped[..., 2].max() > 2.5 and dropped[..., 2].min() > -0.01  # canopies; nothing under the ground
+    half = generate_scene(seed, "street", SceneConfig(sidewalk_tree_share=0.5))
+    assert sum(bare.values()) < sum(triangles(half).values()) < sum(full.values())

@@ -40,6 +40,9 @@ class SceneConfig:
     min_size: float = 10.0
     clutter: float = 1.0
     textureless_wall_prob: float = 0.35
+    # street family: the share of its drawn sidewalk trees that are planted, decided by a random stream of its own
+    # (a tree not planted still draws its shape, so the rest of the layout stays as it was)
+    sidewalk_tree_share: float = 0.0
 
 
 @dataclass
@@ -102,8 +105,9 @@ class Scene:
 class _Builder:
     """Accumulates boxes and cylinders with colours, textureless flags and robot-blocking footprints."""
 
-    def __init__(self, rng: np.random.Generator, cfg: SceneConfig):
+    def __init__(self, rng: np.random.Generator, cfg: SceneConfig, aux: np.random.Generator | None = None):
         self.rng, self.cfg = rng, cfg
+        self.aux = aux or np.random.default_rng(0)  # draws that must not shift self.rng's stream
         self.verts: list[np.ndarray] = []
         self.tris: list[np.ndarray] = []
         self.colors: list[np.ndarray] = []
@@ -548,9 +552,12 @@ def _car(b: _Builder, x: float, y: float, yaw: float) -> None:
             b.cylinder((wx, wy, 0.32), 0.32, 0.22, axis="y" if abs(c) > 0.7 else "x", color=(0.08, 0.08, 0.08))
 
 
-def _tree(b: _Builder, x: float, y: float) -> None:
-    """A tree: trunk and a canopy of randomly rotated leaf clumps (strongly textured)."""
+def _tree(b: _Builder, x: float, y: float, planted: bool = True) -> None:
+    """A tree: trunk and a canopy of randomly rotated leaf clumps (strongly textured); not planted: its random
+    draws are made and its geometry dropped."""
     rng = b.rng
+    if not planted:
+        b = _Builder(rng, b.cfg)
     h = rng.uniform(2.0, 3.5)
     b.cylinder((x, y, h / 2), rng.uniform(0.12, 0.3), h, color=b.color((0.35, 0.25, 0.15), 0.08), textureless=False)
     for _ in range(int(rng.integers(3, 7))):
@@ -625,7 +632,7 @@ def _street(b: _Builder, W: float, D: float) -> float:
                 b.box((px, py, h - 0.5), sign, color=b.color(), obstacle=False)
         for x in np.arange(rng.uniform(3, 12), L - 3, rng.uniform(7.0, 16.0)):  # trees on the sidewalk
             if rng.random() < 0.7:
-                _tree(b, x, edge + side * (walk - rng.uniform(0.6, 1.2)))
+                _tree(b, x, edge + side * (walk - rng.uniform(0.6, 1.2)), b.aux.random() < b.cfg.sidewalk_tree_share)
     ys = np.concatenate(b.verts)[:, 1]  # buildings set back 6-16 m can stand beyond D: the ground reaches them all
     for side, far in ((-1, float(ys.min()) - 0.5), (1, float(ys.max()) + 0.5)):
         near = cy + side * (road / 2 + walk)  # the ground beyond the sidewalks (lawns, driveways), under every building
@@ -690,7 +697,7 @@ def generate_scene(seed: int, family: str | None = None, cfg: SceneConfig | None
     lo = min(max(lo, cfg.min_size), hi)
     W, D = rng.uniform(lo, hi), rng.uniform(lo, hi)
     W *= _ASPECT.get(family, 1.0)
-    b = _Builder(rng, cfg)
+    b = _Builder(rng, cfg, np.random.default_rng(np.random.SeedSequence([int(seed), 8])))
     H = _FAMILY_FN[family](b, W, D)
     mesh, flat, colors = b.mesh()
     free, clearance, origin = _free_grid(b, W, D)
