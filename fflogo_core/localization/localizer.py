@@ -166,6 +166,7 @@ class Localizer:
         self._last_pose: np.ndarray | None = None
         self._last_stamp: float | None = None
         self._rejections = 0
+        self._tracked_fitness = 0.0  # tracking's fitness on the last frame tracked
         self._recent_fitness: deque[float] = deque(maxlen=10)
         self._full_catch_ups = 0  # frames after a global pose that the catch-up still tracks by the full path
         self._last_covariance = UNKNOWN_COVARIANCE.copy()
@@ -332,8 +333,13 @@ class Localizer:
                 self.motion.reset()  # a spin or jump the model missed: a velocity from it would overshoot the next frame
             return self._accept(al, stamp, mode, n_track, timings, frame)
         self._rejections += 1
-        if self._rejections >= c.max_consecutive_rejections:
-            log.warning("lost after %d rejections in a row (%s); relocalizing", self._rejections, reason)
+        usual = self._usual_fitness()
+        if far := c.lost_fitness_ratio > 0.0 and self._tracked_fitness < c.lost_fitness_ratio * usual:
+            log.warning("lost: tracked fitness %.3f < %.2f x recent %.3f, and no fallback (%s); relocalizing",
+                        self._tracked_fitness, c.lost_fitness_ratio, usual, reason)
+        if far or self._rejections >= c.max_consecutive_rejections:
+            if not far:
+                log.warning("lost after %d rejections in a row (%s); relocalizing", self._rejections, reason)
             self._lost = True
             return self._global(sensor, frame, stamp, prediction, timings)
         return self._reject(stamp, prediction, mode, reason, n_track, timings)
@@ -424,6 +430,7 @@ class Localizer:
         t = time.perf_counter()
         T = self._refine(frame, prediction, timings)
         al = score(self.map, frame, T, c.eval_distance)
+        self._tracked_fitness = al.fitness
         timings["refine"] = time.perf_counter() - t
         verdict = gate(self._thresholds(*(limits or self._jump_limits(stamp))), al.fitness, al.inlier_rmse, T, prediction,
                        al.covariance)
