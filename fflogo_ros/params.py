@@ -152,6 +152,7 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "fallback_spin_step_deg": "fallback 'ff' also tries the prediction turned in place by multiples of this (deg; 0 = off)",
     "lost_fitness_ratio": "a frame neither tracking nor the fallback places, tracked below this x the recent fitness, "
                           "is lost at once and searched (0 = off: lost after max_consecutive_rejections)",
+    "lost_skip_fallback_gap": "such a frame at most this long (s) after the last pose skips the fallback too (0 = off)",
     "reacquire_gap": "a frame tracking cannot place this long (s) after the last pose runs the global search near the prediction",
     "reacquire_max_radius": "largest radius (m) of that search",
     "global_ff_hypotheses": "global localization: FF coarse poses per map crop",

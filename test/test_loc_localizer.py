@@ -94,22 +94,29 @@ def test_kidnapped_robot_is_flagged_and_relocalized(localizer_factory, scene: Sy
 def test_a_kidnap_that_leaves_no_fit_is_searched_on_its_own_frame(localizer_factory, scene: SyntheticScene) -> None:
     """lost_fitness_ratio: the kidnap frame, tracked far below the recent fitness and not placed by the fallback, is
     lost at once and runs the global search itself, so the track is back one frame sooner than after
-    max_consecutive_rejections (off: the frame is only rejected, and the next one searches)."""
+    max_consecutive_rejections (off: the frame is only rejected, and the next one searches); with
+    lost_skip_fallback_gap it skips the fallback too."""
     before = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 10, 0.0)
     after = _segment(xyz_rpy_to_matrix((10.0, 6.5, 0.0), (0.0, 0.0, -2.2)), 10, 1.0)
     k = len(before)
     backs = {}
     for ratio in (0.0, 0.5):
-        res = _run(localizer_factory(lost_fitness_ratio=ratio), scene, before + after)
+        res = _run(localizer_factory(lost_fitness_ratio=ratio, lost_skip_fallback_gap=0.0), scene, before + after)
         kidnap = res[k][0]
         assert not kidnap.accepted
         assert ("global" in kidnap.timings) == (ratio > 0.0), (ratio, kidnap.status, kidnap.reason)
-        assert kidnap.status == ("lost" if ratio > 0.0 else "rejected")
+        assert kidnap.status == ("lost" if ratio > 0.0 else "rejected") and "fallback" in kidnap.timings
         backs[ratio] = next(i for i in range(k, len(res)) if res[i][0].accepted)
         assert res[backs[ratio]][0].mode == "global" and res[backs[ratio]][1] < 0.05
         assert all(t <= 0.3 for e, t, _ in res if e.accepted)
         assert all(e.accepted for e, _, _ in res[2:k])  # the ratio changes nothing while the track holds
     assert backs[0.5] == backs[0.0] - 1
+    # lost_skip_fallback_gap: 0.1 s after the last pose, the kidnap frame goes straight to the search
+    res = _run(localizer_factory(lost_fitness_ratio=0.5, lost_skip_fallback_gap=0.15), scene, before + after)
+    kidnap = res[k][0]
+    assert kidnap.status == "lost" and "global" in kidnap.timings and "fallback" not in kidnap.timings
+    assert next(i for i in range(k, len(res)) if res[i][0].accepted) == backs[0.5]
+    assert all(e.accepted for e, _, _ in res[2:k]) and all(t <= 0.3 for e, t, _ in res if e.accepted)
 
 
 def test_state_transitions_tracking_rejected_lost_relocalized(localizer_factory, scene: SyntheticScene) -> None:

@@ -205,6 +205,13 @@ class LocalizerConfig:
     # 9 rounds), the same poses in lockstep on 6 drives without a kidnap, none > 0.3 m off in the jumps bench
     # (BENCHMARKS.md, "A kidnap searched on its own frame")
     lost_fitness_ratio: float = 0.5
+    # Such a frame at most this long (s) after the last accepted pose skips the fallback too: over a short gap the
+    # prediction is close unless the robot was carried off (a turn the motion model missed needs a longer gap, and
+    # the fallback still runs after one). 0 = off: the fallback runs first. 0.15 (1.5 frame periods at 10 Hz): the
+    # kidnap's pose sooner in 6 of 6 real-time rounds on two drives (median 13.9 / 12.7 against 16.0 / 19.1 frame
+    # periods), the same poses in lockstep on 8 drives and in the jumps bench (BENCHMARKS.md, "A kidnap searched on
+    # its own frame")
+    lost_skip_fallback_gap: float = 0.15
     # Optional degeneracy gate: largest translational std (m) from the covariance; None disables it.
     max_translation_std: float | None = None
 

@@ -440,7 +440,9 @@ class Localizer:
         why = verdict.reason or f"fitness {al.fitness:.3f} < {c.fitness_consistency:.2f} x recent {usual:.3f}"
         candidates: list[tuple[Alignment, Mode]] = [(al, "tracking")] if verdict.accepted else []
         reasons = [f"tracking: {why}"]
-        if c.fallback != "none":
+        if self._carried_off(al.fitness, usual, stamp):
+            reasons.append(f"fallback skipped: {stamp - self._last_stamp:.2f} s after the last pose")
+        elif c.fallback != "none":
             log.info("tracking doubtful (%s); %s fallback", why, c.fallback)
             t = time.perf_counter()
             fb = self._fallback(sensor, frame, prediction)
@@ -471,6 +473,13 @@ class Localizer:
             # every frame of a poorer-fitting stretch runs the fallback, ~10x tracking's cost, and drops frames)
             self._recent_fitness.clear()
         return checked
+
+    def _carried_off(self, fitness: float, usual: float, stamp: float) -> bool:
+        """Whether a frame tracked at fitness skips the fallback: below lost_fitness_ratio x usual, at most
+        lost_skip_fallback_gap s after the last accepted pose."""
+        c = self.cfg
+        return (c.lost_skip_fallback_gap > 0.0 and self._last_stamp is not None
+                and stamp - self._last_stamp <= c.lost_skip_fallback_gap and fitness < c.lost_fitness_ratio * usual)
 
     def _same_pose(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether two poses are within same_pose_translation / same_pose_rotation_deg of each other."""
