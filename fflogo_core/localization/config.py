@@ -201,7 +201,7 @@ class LocalizerConfig:
     # A frame that neither tracking nor the fallback places, with a tracked fitness below this x the recent median,
     # is lost at once: the global search runs on it instead of on the next frame (a kidnap leaves no fit near the old
     # place, so the next frame's tracking and fallback, ~0.3 s at VGA, only delay the search). 0 = off. 0.5: the
-    # kidnap's pose 1.5-3.5 frame periods sooner in real time (median 7.5 / 13.1 against 9.5 / 16.5 on two drives,
+    # kidnap's pose 2-3.5 frame periods sooner in real time (median 7.5 / 13.05 against 9.5 / 16.5 on two drives,
     # 9 rounds), the same poses in lockstep on 6 drives without a kidnap, none > 0.3 m off in the jumps bench
     # (BENCHMARKS.md, "A kidnap searched on its own frame")
     lost_fitness_ratio: float = 0.5

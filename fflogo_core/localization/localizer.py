@@ -333,12 +333,12 @@ class Localizer:
                 self.motion.reset()  # a spin or jump the model missed: a velocity from it would overshoot the next frame
             return self._accept(al, stamp, mode, n_track, timings, frame)
         self._rejections += 1
-        usual = self._usual_fitness()
-        if far := c.lost_fitness_ratio > 0.0 and self._tracked_fitness < c.lost_fitness_ratio * usual:
-            log.warning("lost: tracked fitness %.3f < %.2f x recent %.3f, and no fallback (%s); relocalizing",
-                        self._tracked_fitness, c.lost_fitness_ratio, usual, reason)
+        far = self._far_below(self._tracked_fitness)
         if far or self._rejections >= c.max_consecutive_rejections:
-            if not far:
+            if far:
+                log.warning("lost: tracked fitness %.3f < %.2f x recent %.3f (%s); relocalizing",
+                            self._tracked_fitness, c.lost_fitness_ratio, self._usual_fitness(), reason)
+            else:
                 log.warning("lost after %d rejections in a row (%s); relocalizing", self._rejections, reason)
             self._lost = True
             return self._global(sensor, frame, stamp, prediction, timings)
@@ -440,7 +440,7 @@ class Localizer:
         why = verdict.reason or f"fitness {al.fitness:.3f} < {c.fitness_consistency:.2f} x recent {usual:.3f}"
         candidates: list[tuple[Alignment, Mode]] = [(al, "tracking")] if verdict.accepted else []
         reasons = [f"tracking: {why}"]
-        if self._carried_off(al.fitness, usual, stamp):
+        if self._carried_off(al.fitness, stamp):
             reasons.append(f"fallback skipped: {stamp - self._last_stamp:.2f} s after the last pose")
         elif c.fallback != "none":
             log.info("tracking doubtful (%s); %s fallback", why, c.fallback)
@@ -474,12 +474,16 @@ class Localizer:
             self._recent_fitness.clear()
         return checked
 
-    def _carried_off(self, fitness: float, usual: float, stamp: float) -> bool:
-        """Whether a frame tracked at fitness skips the fallback: below lost_fitness_ratio x usual, at most
-        lost_skip_fallback_gap s after the last accepted pose."""
-        c = self.cfg
-        return (c.lost_skip_fallback_gap > 0.0 and self._last_stamp is not None
-                and stamp - self._last_stamp <= c.lost_skip_fallback_gap and fitness < c.lost_fitness_ratio * usual)
+    def _far_below(self, fitness: float) -> bool:
+        """Whether a tracked fitness is below lost_fitness_ratio x the recent median (never when the ratio is 0 or
+        no recent fitness is known): the frame shows no fit near the old place."""
+        return self.cfg.lost_fitness_ratio > 0.0 and fitness < self.cfg.lost_fitness_ratio * self._usual_fitness()
+
+    def _carried_off(self, fitness: float, stamp: float) -> bool:
+        """Whether a frame tracked at fitness skips the fallback: _far_below, at most lost_skip_fallback_gap s after
+        the last accepted pose."""
+        gap = self.cfg.lost_skip_fallback_gap
+        return gap > 0.0 and self._last_stamp is not None and stamp - self._last_stamp <= gap and self._far_below(fitness)
 
     def _same_pose(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether two poses are within same_pose_translation / same_pose_rotation_deg of each other."""

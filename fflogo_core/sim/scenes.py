@@ -107,7 +107,7 @@ class _Builder:
 
     def __init__(self, rng: np.random.Generator, cfg: SceneConfig, aux: np.random.Generator | None = None):
         self.rng, self.cfg = rng, cfg
-        self.aux = aux or np.random.default_rng(0)  # draws that must not shift self.rng's stream
+        self.aux = aux if aux is not None else np.random.default_rng(0)  # draws that must not shift self.rng's stream
         self.verts: list[np.ndarray] = []
         self.tris: list[np.ndarray] = []
         self.colors: list[np.ndarray] = []
