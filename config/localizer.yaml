@@ -94,6 +94,8 @@ fflogo_localizer:
       polish_icp_iterations: 20  # ICP iterations per stage of the coarse-to-fine polish of global and check hypotheses (and the wide stage of the fallback's)
       polish_coarse_points: 500  # LocalizerConfig.polish_coarse_points (see its comment in fflogo_core)
       search_fine_points: 1000  # LocalizerConfig.search_fine_points (see its comment in fflogo_core)
+      search_wide_iterations: 10  # ICP iterations of a global search's wide polish stage (0 = polish_icp_iterations)
+      search_fine_iterations: 8  # ICP iterations of a global search's fine polish stage (0 = polish_icp_iterations)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate
       min_fitness: 0.45  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
@@ -144,6 +146,7 @@ fflogo_localizer:
       global_max_free_space: 0.005  # LocalizerConfig.global_max_free_space (see its comment in fflogo_core)
       global_confirm_frames: 2  # a whole-map global pose is accepted once the searches of this many frames in a row agree (1 = off)
       global_confirm_max_misses: 1  # failed searches tolerated in a row between two that agree on the global pose
+      global_decisive_ratio: 0.7  # a whole-map pose whose best rival (> global_distinct_distance away) fits below this share of its fitness is accepted without confirmation (0 = off: every one waits) (0.0 = None)
       pending_track_max_failures: 3  # LocalizerConfig.pending_track_max_failures (see its comment in fflogo_core)
       global_crop_radius: 10.0  # global localization: radius (m) of each candidate map crop
       global_grid_stride: 6.0  # global localization: grid stride (m) of candidate crops

@@ -463,6 +463,7 @@ class LocalizerRuntime:
         if est.pose is not None and (est.accepted or s["publish_rejected"]):
             self._publish_pose(est, msg.header.stamp)
         if est.mode == "global" and (est.accepted or self.localizer.confirming):
+            self._publish_diagnostics()  # this frame's outcome first: a confirming search, the catch-up report newer ones
             if not confirming_search and self.localizer.confirming and s["confirm_next_dropped"] \
                     and (nxt := self._oldest_dropped(stamp)) is not None:
                 try:  # the next frame's search confirms it now, before the track through the rest

@@ -121,7 +121,7 @@ NODE_PARAMS: tuple[Param, ...] = (
 )
 
 # Optional fields whose default is not None: their stand-in (0 / "") still means None (e.g. "no tilt prior").
-OPTIONAL = ("planar_max_tilt_deg",)
+OPTIONAL = ("planar_max_tilt_deg", "global_decisive_ratio")
 # Optional fields where 0 is a value of its own ("off", or feature_voxel_size's "= voxel_size"): -1 stands for None
 # (follow voxel_size) there. Elsewhere 0 stands for None: a gate or a count of 0 would mean nothing.
 ZERO_IS_A_VALUE = ("source_max_range", "feature_voxel_size", "depth_bias_noise_range", "go_max_range")
@@ -158,7 +158,11 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "global_ff_hypotheses": "global localization: FF coarse poses per map crop",
     "global_confirm_frames": "a whole-map global pose is accepted once the searches of this many frames in a row agree (1 = off)",
     "global_confirm_max_misses": "failed searches tolerated in a row between two that agree on the global pose",
+    "global_decisive_ratio": "a whole-map pose whose best rival (> global_distinct_distance away) fits below this share "
+                             "of its fitness is accepted without confirmation (0 = off: every one waits)",
     "global_polish_top": "global localization: ICP-polish only this many best-ranked FF poses",
+    "search_wide_iterations": "ICP iterations of a global search's wide polish stage (0 = polish_icp_iterations)",
+    "search_fine_iterations": "ICP iterations of a global search's fine polish stage (0 = polish_icp_iterations)",
     "icp_max_distance": "tracking ICP correspondence distance (m)",
     "icp_max_iterations": "tracking ICP iterations",
     "icp_kernel_scale": "Tukey kernel scale (m) of tracking ICP",

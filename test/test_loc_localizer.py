@@ -79,16 +79,18 @@ def test_kidnapped_robot_is_flagged_and_relocalized(localizer_factory, scene: Sy
     after = _segment(xyz_rpy_to_matrix((10.0, 6.5, 0.0), (0.0, 0.0, -2.2)), 10, 1.0)
     res = _run(loc, scene, before + after)
     k = len(before)
-    assert all(e.accepted for e, _, _ in res[2:k])  # frame 0 is ambiguous here; frame 1's pose needs frame 2's search
-    # the jump is detected at once (lost_fitness_ratio: searched on its own frame, the next test)
-    assert not res[k][0].accepted and res[k][0].status == "lost"
-    back = next(i for i in range(k, len(res)) if res[i][0].accepted)
-    assert back - k < 5 and res[back][0].mode == "global" and res[back][1] < 0.05
-    statuses = [res[i][0].status for i in range(k, back)]
-    assert set(statuses) <= {"rejected", "lost"}
-    assert all(res[i][0].pose is not None for i in range(k, back))  # flagged poses, still published
-    assert all(t <= 0.3 for e, t, _ in res if e.accepted)  # nothing far off unflagged
-    assert all(e.accepted for e, _, _ in res[back:])
+    assert all(e.accepted for e, _, _ in res[2:k])  # frame 0 is ambiguous here
+    # the jump is detected at once and searched on its own frame (lost_fitness_ratio, the next test); that search is
+    # decisive (global_decisive_ratio), so the kidnap frame itself is placed; without it the next frame's search must
+    # agree first, and the frames between are flagged, their poses still published
+    for ratio in (0.7, None):
+        loc = localizer_factory(global_decisive_ratio=ratio)
+        res = _run(loc, scene, before + after)
+        back = next(i for i in range(k, len(res)) if res[i][0].accepted)
+        assert back == (k if ratio else k + 1) and res[back][0].mode == "global" and res[back][1] < 0.05
+        assert all(res[i][0].status == "lost" and res[i][0].pose is not None for i in range(k, back))
+        assert all(t <= 0.3 for e, t, _ in res if e.accepted)  # nothing far off unflagged
+        assert all(e.accepted for e, _, _ in res[back:])
 
 
 def test_a_kidnap_that_leaves_no_fit_is_searched_on_its_own_frame(localizer_factory, scene: SyntheticScene) -> None:
@@ -101,7 +103,8 @@ def test_a_kidnap_that_leaves_no_fit_is_searched_on_its_own_frame(localizer_fact
     k = len(before)
     backs = {}
     for ratio in (0.0, 0.5):
-        res = _run(localizer_factory(lost_fitness_ratio=ratio, lost_skip_fallback_gap=0.0), scene, before + after)
+        res = _run(localizer_factory(lost_fitness_ratio=ratio, lost_skip_fallback_gap=0.0, global_decisive_ratio=None),
+                   scene, before + after)
         kidnap = res[k][0]
         assert not kidnap.accepted
         assert ("global" in kidnap.timings) == (ratio > 0.0), (ratio, kidnap.status, kidnap.reason)
@@ -112,7 +115,8 @@ def test_a_kidnap_that_leaves_no_fit_is_searched_on_its_own_frame(localizer_fact
         assert all(e.accepted for e, _, _ in res[2:k])  # the ratio changes nothing while the track holds
     assert backs[0.5] == backs[0.0] - 1
     # lost_skip_fallback_gap: 0.1 s after the last pose, the kidnap frame goes straight to the search
-    res = _run(localizer_factory(lost_fitness_ratio=0.5, lost_skip_fallback_gap=0.15), scene, before + after)
+    res = _run(localizer_factory(lost_fitness_ratio=0.5, lost_skip_fallback_gap=0.15, global_decisive_ratio=None), scene,
+               before + after)
     kidnap = res[k][0]
     assert kidnap.status == "lost" and "global" in kidnap.timings and "fallback" not in kidnap.timings
     assert next(i for i in range(k, len(res)) if res[i][0].accepted) == backs[0.5]
@@ -139,7 +143,7 @@ def test_state_transitions_tracking_rejected_lost_relocalized(localizer_factory,
 
 
 def test_initial_pose_and_relocalize_command(localizer_factory, scene: SyntheticScene) -> None:
-    loc = localizer_factory()
+    loc = localizer_factory(global_decisive_ratio=None)
     poses = _segment(xyz_rpy_to_matrix((4.0, 3.0, 0.0), (0.0, 0.0, 1.0)), 7, 0.0)
     hint = poses[0][1] @ xyz_rpy_to_matrix((0.6, -0.4, 0.0), (0.0, 0.0, np.radians(15.0)))
     loc.set_initial_pose(hint)
@@ -361,7 +365,8 @@ def test_catch_up_after_a_spin_that_stopped_starts_from_the_last_pose(localizer_
                                                                      still: bool) -> None:
     """The velocity from a gap that spanned a spin (115 deg/s) overshoots a frame whose robot has stopped turning by
     11 deg, beyond ICP's reach; with still_start the last pose fits better and the frame is tracked from it."""
-    loc, later, frames, rng = _placed_then_dropped(localizer_factory(still_start=still), scene)
+    # placed by two frames' searches (no decisive pose), so that the motion model holds the velocity set below
+    loc, later, frames, rng = _placed_then_dropped(localizer_factory(still_start=still, global_decisive_ratio=None), scene)
     loc.motion.twist = np.array([0.0, 0.0, 0.0, 0.0, 0.0, -2.0])  # rad/s about z, as the spin left it
     stamp = loc.motion.stamp + 0.1
     T = loc.motion.pose.copy()  # the robot stood still meanwhile
@@ -412,7 +417,7 @@ def _clear_start(n: int) -> list[tuple[float, np.ndarray]]:
 
 @pytest.mark.parametrize("confirm", [1, 2, 3])
 def test_a_whole_map_pose_is_accepted_once_that_many_frames_agree(localizer_factory, scene: SyntheticScene, confirm: int) -> None:
-    loc = localizer_factory(global_confirm_frames=confirm)
+    loc = localizer_factory(global_confirm_frames=confirm, global_decisive_ratio=None)
     res = _run(loc, scene, _clear_start(confirm + 1))
     assert [e.accepted for e, _, _ in res] == [False] * (confirm - 1) + [True, True]
     assert all("unconfirmed" in e.reason and e.status == "initializing" for e, _, _ in res[: confirm - 1])
@@ -425,8 +430,9 @@ def test_a_whole_map_pose_is_accepted_once_that_many_frames_agree(localizer_fact
 @pytest.mark.parametrize("confirm", [1, 2])
 def test_searches_that_disagree_are_never_accepted(localizer_factory, scene: SyntheticScene, confirm: int) -> None:
     """The searches of frames 0-4 find a look-alike 3 m / 90 deg away (as on the matcher rooms drive), the truth, the
-    look-alike, the truth, the truth: with confirmation nothing is accepted until two consecutive searches agree, and
-    then the truth; without it the look-alike is accepted on frame 0."""
+    look-alike, the truth, the truth, each with a rival at 0.78 of it (the rooms alias's share, above
+    global_decisive_ratio): with confirmation nothing is accepted until two consecutive searches agree, and then the
+    truth; without it the look-alike is accepted on frame 0."""
     loc = localizer_factory(global_confirm_frames=confirm)
     search = loc.global_localizer.search
     offset = xyz_rpy_to_matrix((3.0, 0.0, 0.0), (0.0, 0.0, np.pi / 2))
@@ -435,7 +441,7 @@ def test_searches_that_disagree_are_never_accepted(localizer_factory, scene: Syn
     def aliased(*args, **kwargs):
         al, _, account = search(*args, **kwargs)
         assert al is not None, account
-        al = replace(al, pose=al.pose @ offset) if next(schedule) else al
+        al = replace(al, pose=al.pose @ offset, runner_up=0.78) if next(schedule) else replace(al, runner_up=0.78)
         return al, al, account
 
     loc.global_localizer.search = aliased
@@ -455,7 +461,7 @@ def test_catch_up_tracks_an_unconfirmed_pose_for_the_next_search(localizer_facto
     rng = np.random.default_rng(31)
     frames = [(scene.frame(T, rng), stamp, None) for stamp, T in poses]
     for advance in (True, False):
-        loc = localizer_factory()
+        loc = localizer_factory(global_decisive_ratio=None)
         first = loc.process(frames[0][0], frames[0][1])
         assert not first.accepted and loc.confirming and "unconfirmed" in first.reason
         if advance:
@@ -479,7 +485,7 @@ def test_a_pending_pose_that_does_not_track_is_dropped(localizer_factory, scene:
     poses = _clear_start(1)
     far = _segment(xyz_rpy_to_matrix((6.5, 3.0, 0.0), (0.0, 0.0, 2.75)), 6, 0.1)
     rng = np.random.default_rng(33)
-    loc = localizer_factory(pending_track_max_failures=max_failures)
+    loc = localizer_factory(pending_track_max_failures=max_failures, global_decisive_ratio=None)
     first = loc.process(scene.frame(poses[0][1], rng), poses[0][0])
     assert not first.accepted and loc.confirming
     frames = [(scene.frame(T, rng), stamp, None) for stamp, T in far]
@@ -495,7 +501,7 @@ def test_one_failed_search_between_two_that_agree_is_tolerated(localizer_factory
                                                                 failed: tuple[int, ...], accepted_on: int) -> None:
     """Searches that fail (no pose passes the gate) on the given frames: one between two agreeing ones still
     confirms; two in a row start the confirmation again (global_confirm_max_misses = 1)."""
-    loc = localizer_factory()
+    loc = localizer_factory(global_decisive_ratio=None)
     search = loc.global_localizer.search
     calls = iter(range(100))
 
@@ -512,7 +518,7 @@ def test_an_ambiguous_search_whose_best_is_the_pending_pose_is_no_miss(localizer
     """Frames 1-2's searches are ambiguous, their best the pending pose of frame 0 (as after the matcher demo's
     jumps): frame 3's search confirms it. An ambiguous search whose best is elsewhere counts as a miss."""
     for elsewhere in (False, True):
-        loc = localizer_factory()
+        loc = localizer_factory(global_decisive_ratio=None)
         search = loc.global_localizer.search
         offset = xyz_rpy_to_matrix((3.0, 0.0, 0.0), (0.0, 0.0, np.pi / 2))
         calls = iter(range(100))
@@ -565,6 +571,47 @@ def test_a_global_pose_that_puts_map_points_in_the_cameras_free_space_is_never_a
     assert (best is hyps[0]) if veto is None else (best is None and hyps[1].free_space == 0.0 and "ambiguous" in why), why
     (best, _, why), hyps = search((shifted, 0.7), (right, 0.9))
     assert best is hyps[1], why
+
+
+def test_the_search_reports_its_best_rivals_share_of_the_accepted_fitness() -> None:
+    """_best sets runner_up: the best hypothesis more than global_distinct_distance away over the accepted one (0 when
+    there is none); one within that distance is the same place, not a rival."""
+    from fflogo_core.localization.alignment import Alignment
+    from fflogo_core.localization.globalloc import GlobalLocalizer
+    from fflogo_core.localization.map import LocalizationMap
+
+    map_pts, frame_pts = _wall_and_post()
+    cfg = LocalizerConfig(T_base_sensor=np.eye(4), global_max_free_space=None)
+    gl = GlobalLocalizer(LocalizationMap(map_pts, cfg.map_voxel), cfg, register_fn=None)
+    near, far = xyz_rpy_to_matrix((0.2, 0.0, 0.0), (0.0, 0.0, 0.0)), xyz_rpy_to_matrix((0.0, 3.0, 0.0), (0.0, 0.0, 0.0))
+    hyps = [Alignment(T, f, 0.01, np.eye(6) * 1e-6, 900, 1.0) for T, f in ((np.eye(4), 0.8), (near, 0.79), (far, 0.6))]
+    best, _, why = gl._best(hyps, frame_pts)
+    assert best is hyps[0] and best.runner_up == pytest.approx(0.6 / 0.8) and "runner-up 0.75" in why, why
+    best, _, _ = gl._best(hyps[:2], frame_pts)
+    assert best is hyps[0] and best.runner_up == 0.0
+
+
+@pytest.mark.parametrize("ratio, rival, accepted", [(0.7, 0.5, [True, True]), (0.7, 0.8, [False, True]),
+                                                    (None, 0.5, [False, True])])
+def test_a_decisive_whole_map_pose_needs_no_confirmation(localizer_factory, scene: SyntheticScene, ratio: float | None,
+                                                         rival: float, accepted: list[bool]) -> None:
+    """A search whose best rival fits `rival` of its pose: below global_decisive_ratio it is accepted on its own frame;
+    at or above it (or with the ratio off) it waits for the next frame's search to agree."""
+    loc = localizer_factory(global_decisive_ratio=ratio)
+    search = loc.global_localizer.search
+
+    def rivalled(*args, **kwargs):
+        al, top, account = search(*args, **kwargs)
+        assert al is not None, account
+        al.runner_up = rival
+        return al, al, account
+
+    loc.global_localizer.search = rivalled
+    res = _run(loc, scene, _clear_start(2))
+    assert [e.accepted for e, _, _ in res] == accepted
+    assert res[0][0].mode == "global" and all(t < 0.05 for e, t, _ in res if e.accepted)
+    late = [e.stamp for e in loc.take_confirmed()]  # frame 0's pose, published late once frame 1 confirmed it
+    assert late == ([] if accepted[0] else [res[0][0].stamp])
 
 
 def test_a_poorer_fitting_stretch_runs_the_fallback_once_not_on_every_frame(localizer_factory, scene: SyntheticScene) -> None:
@@ -666,8 +713,8 @@ def test_lost_with_odometry_tracks_again_from_its_prediction(localizer_factory, 
     assert seen[6][0] == "lost" and seen[8][0] == "lost"  # blinded: lost (two rejections), nothing to track
     if bridge:  # the first frame that sees the room again is tracked from the odometry's prediction
         assert seen[9][0] == "tracking" and seen[9][1] in ("tracking", "fallback") and seen[9][2] < 0.05
-    else:  # the whole-map search, flagged until a second search agrees
-        assert seen[9][:2] == ("lost", "global") and seen[10][:2] == ("tracking", "global")
+    else:  # the whole-map search: decisive here, so placed at once (global_decisive_ratio)
+        assert seen[9][:2] == ("tracking", "global") and seen[9][2] < 0.05
     assert all(s[0] == "tracking" and s[2] < 0.05 for s in seen[11:])
 
 
@@ -677,7 +724,7 @@ def test_odometry_too_far_from_the_last_pose_bridges_nothing(localizer_factory, 
     slip = xyz_rpy_to_matrix((0.4, 0.0, 0.0), (0.0, 0.0, 0.0))  # wheels spinning while blinded: 0.4 m a frame
     odom = [T @ np.linalg.matrix_power(slip, min(max(i - 5, 0), 4)) for i, (_, T) in enumerate(poses)]
     seen = _blinded(loc, scene, poses, range(5, 9), odom)
-    assert seen[9][:2] == ("lost", "global")  # no tracking from a prediction the odometry cannot vouch for
+    assert seen[9][1] == "global"  # no tracking from a prediction the odometry cannot vouch for: the whole-map search
     assert all(not (s[0] == "tracking" and s[2] > 0.3) for s in seen)
 
 
@@ -694,7 +741,7 @@ def test_a_kidnap_with_odometry_is_not_tracked_at_the_old_place(localizer_factor
         e = loc.process(scene.frame(T, rng), stamp, o)
         res.append((e, registration_errors(e.pose, T)[1] if e.pose is not None else np.nan))
     k = len(before)
-    assert not res[k][0].accepted
+    assert res[k][0].mode == "global"  # not tracked from the odometry's prediction at the old place
     back = next(i for i in range(k, len(res)) if res[i][0].accepted)
     assert back - k < 5 and res[back][0].mode == "global" and res[back][1] < 0.05
     assert all(t <= 0.3 for e, t in res if e.accepted)

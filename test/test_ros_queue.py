@@ -180,6 +180,16 @@ def test_a_pending_global_pose_is_confirmed_by_the_oldest_dropped_frame_at_once(
     assert rt.localizer.tracked == [[3.0, 4.0, 5.0]] and len(rt._backlog) == 0
 
 
+def test_a_searched_frame_reports_its_own_outcome_before_the_frames_after_it() -> None:
+    """/diagnostics carries each frame's outcome by its stamp (the replay scores frames by it): the searched frame's
+    and the confirming frame's are published before the catch-up's newer frames overwrite the last stamp."""
+    rt = _searching_runtime([False, True])
+    reported = []
+    rt._publish_diagnostics = lambda: reported.append(rt.stats.last_stamp.sec)
+    rt._localize(_cloud(1), np.zeros((10, 3)), 1.0)
+    assert reported[:2] == [1, 2]
+
+
 def test_a_failed_confirming_search_tracks_the_rest_and_searches_no_more() -> None:
     rt = _searching_runtime([False, False])
     rt._localize(_cloud(1), np.zeros((10, 3)), 1.0)

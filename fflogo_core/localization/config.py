@@ -105,6 +105,12 @@ class LocalizerConfig:
     # whole frame. 0 = all. 1000: 35-45 % cheaper searches, the same verdict on 100 of 100 (BENCHMARKS.md, "A kidnap
     # placed sooner")
     search_fine_points: int = 1000
+    # A search's polish stages (wide, fine) run this many ICP iterations (0: polish_icp_iterations); the fallback and
+    # the jump check keep theirs. On 200 whole-map searches of 8 matcher drives (every 8th frame), 10 / 8 against
+    # 20 / 20: median search 0.40 -> 0.23 s, 122 poses accepted against 124, none wrong, the same verdict on 192
+    # (BENCHMARKS.md, "A decisive global pose, a quicker search").
+    search_wide_iterations: int = 10
+    search_fine_iterations: int = 8
     # Tukey robust kernel scale (m): stereo outliers (mismatches, edges) beyond ~3 sigma get zero weight.
     icp_kernel_scale: float = 0.1
 
@@ -279,6 +285,12 @@ class LocalizerConfig:
     # Failed searches (ambiguous, or none passing the gate) tolerated in a row between two that agree: on the matcher
     # warehouse drive every other search of the right pose was ambiguous for 18 frames.
     global_confirm_max_misses: int = 1
+    # A decisive whole-map pose needs no confirmation: one whose best distinct rival (any hypothesis more than
+    # global_distinct_distance away) fits below this share of its fitness is accepted at once. On 400 searches of 8
+    # matcher drives (every 4th frame) every accepted pose was right, its rival at 0.53-0.85 of it (median 0.75, 31 %
+    # below 0.7); every search whose best was wrong had a rival at >= 0.90 of it (ambiguous); the rooms drive's
+    # alias, accepted once before the free-space veto, had 0.78 (BENCHMARKS.md, "A decisive global pose"). None: off.
+    global_decisive_ratio: float | None = 0.7
     # The frames tracked from a pending (unconfirmed) global pose: after this many rejected in a row it is dropped, so
     # that the next search comes sooner (a look-alike does not track: real-time runs tracked all or none of them)
     pending_track_max_failures: int = 3
@@ -326,6 +338,11 @@ class LocalizerConfig:
                              f"{self.fallback_polish_iterations}")
         if int(self.pending_track_max_failures) < 1:
             raise ValueError(f"pending_track_max_failures must be >= 1, got {self.pending_track_max_failures}")
+        if int(self.search_wide_iterations) < 0 or int(self.search_fine_iterations) < 0:
+            raise ValueError("search_wide_iterations and search_fine_iterations must be >= 0 (0: polish_icp_iterations), "
+                             f"got {self.search_wide_iterations}, {self.search_fine_iterations}")
+        if self.global_decisive_ratio is not None and not 0.0 <= float(self.global_decisive_ratio) <= 1.0:
+            raise ValueError(f"global_decisive_ratio must be in [0, 1] or None (off), got {self.global_decisive_ratio!r}")
         if int(self.global_confirm_max_misses) < 0:
             raise ValueError(f"global_confirm_max_misses must be >= 0, got {self.global_confirm_max_misses}")
         if self.global_max_free_space is not None and not float(self.global_max_free_space) >= 0.0:

@@ -102,16 +102,16 @@ class GlobalLocalizer:
         return self.polish_all(frame, [T0])[0]
 
     def polish_all(self, frame: FramePoints, seeds: list[np.ndarray], fine_points: int = 0,
-                   fine_iterations: int = 0) -> list[Alignment]:
+                   fine_iterations: int = 0, wide_iterations: int = 0) -> list[Alignment]:
         """polish of every seed, their ICPs side by side (one KD-tree query per iteration for all; the wide stage on
-        polish_coarse_points of the frame, the fine one on fine_points, 0 = all, for fine_iterations, 0 =
-        polish_icp_iterations), each scored on the whole frame."""
+        polish_coarse_points of the frame for wide_iterations, the fine one on fine_points, 0 = all, for
+        fine_iterations; 0 iterations = polish_icp_iterations), each scored on the whole frame."""
         if not seeds:
             return []
         c = self.cfg
         T = np.asarray(seeds, dtype=np.float64)
         stages = ((thinned(frame, c.polish_coarse_points), 4.0 * c.icp_max_distance, 4.0 * c.icp_kernel_scale,
-                   c.polish_icp_iterations),
+                   wide_iterations or c.polish_icp_iterations),
                   (thinned(frame, fine_points), c.icp_max_distance, c.icp_kernel_scale,
                    fine_iterations or c.polish_icp_iterations))
         for points, dist, kernel, iterations in stages:
@@ -129,15 +129,18 @@ class GlobalLocalizer:
     def search(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
                ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, Alignment | None, str]:
         """localize, with the highest-fitness hypothesis that passed the gate even when ambiguous: (accepted, top, account)."""
-        hyps = self.hypotheses(fine_points, frame, initial_pose, ff_frame, radius, self.cfg.search_fine_points)
+        c = self.cfg
+        hyps = self.hypotheses(fine_points, frame, initial_pose, ff_frame, radius, c.search_fine_points,
+                               (c.search_wide_iterations, c.search_fine_iterations))
         best, top, why = self._best(hyps, fine_points)
         return best, top, f"{len(hyps)} hypotheses: {why}"
 
     def hypotheses(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
                    ff_frame: Described | None = None, radius: float | None = None,
-                   polish_points: int = 0) -> list[Alignment]:
+                   polish_points: int = 0, iterations: tuple[int, int] = (0, 0)) -> list[Alignment]:
         """Every polished hypothesis of the search (near initial_pose within radius when given), ungated; the fine
-        polish on polish_points of the frame (0 = all)."""
+        polish on polish_points of the frame (0 = all); iterations: (wide, fine) polish stages, 0 =
+        polish_icp_iterations."""
         c = self.cfg
         radius = c.global_initial_pose_radius if radius is None else radius
         seeds: list[np.ndarray] = [] if initial_pose is None else [initial_pose]
@@ -147,7 +150,7 @@ class GlobalLocalizer:
             seeds += [T for _, T in self.planar().search(coarse.points, coarse.weights, center, radius)]
         if c.global_method != "planar" and ff_frame is not None:
             seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
-        hyps = self.polish_all(frame, seeds, polish_points)
+        hyps = self.polish_all(frame, seeds, polish_points, iterations[1], iterations[0])
         return hyps + self._ff_logo(fine_points, frame, hyps, initial_pose)
 
     def free_space_view(self, fine_points: np.ndarray) -> FreeSpaceView | None:
@@ -250,10 +253,12 @@ class GlobalLocalizer:
             return None, None, (f"the camera's free space contradicts all {len(ok)} that passed the gate (best: "
                                 f"fitness {ranked[0].fitness:.3f}, {ranked[0].free_space:.4f} map points in view per "
                                 "frame point)")
+        best.runner_up = 0.0
         for other in sorted(hyps, key=lambda h: -h.fitness):  # runner-up among all hypotheses, passing or not
             if other is best or pose_jump(best.pose, other.pose)[0] <= c.global_distinct_distance:
                 continue
-            if other.fitness >= c.global_ambiguity_ratio * best.fitness:
+            best.runner_up = other.fitness / max(best.fitness, 1e-12)
+            if best.runner_up >= c.global_ambiguity_ratio:
                 return None, best, f"ambiguous: fitness {best.fitness:.3f} vs {other.fitness:.3f} at {pose_jump(best.pose, other.pose)[0]:.2f} m"
             break
-        return best, best, f"best fitness {best.fitness:.3f}"
+        return best, best, f"best fitness {best.fitness:.3f}, runner-up {best.runner_up:.2f} of it"

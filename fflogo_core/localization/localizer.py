@@ -12,8 +12,8 @@ that same frame; with wheel odometry, a lost frame is first tracked from the odo
 `odometry_bridge_max_distance` of odometry motion since the last pose, jump limits grown by `odometry_bridge_error`),
 and searched for only when that fails; after such a bridge every pose must agree with the odometry's dead reckoning
 from the last pose before the loss (`odometry_bridge_floor`) until a whole-map search places the robot. A pose of a
-whole-map search is accepted only once the searches of `global_confirm_frames` frames in a row agree on it (one
-failed search between them tolerated; frames in between, given to `catch_up`, are tracked from it, and a pending pose
+whole-map search is accepted only once the searches of `global_confirm_frames` frames in a row agree on it, or at once
+when decisive (its best distinct rival fits below `global_decisive_ratio` of it) (one failed search between them tolerated; frames in between, given to `catch_up`, are tracked from it, and a pending pose
 they cannot track is dropped); after a global pose the first `catch_up_full_frames` caught-up frames take the full
 tracking path. A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
@@ -615,8 +615,11 @@ class Localizer:
             reason = f"global localization failed ({account})"
             return self._reject(stamp, prediction, "global", reason, n, timings)
         if self._initial_pose is None and (agree := self._agreeing(al, stamp, n)) < c.global_confirm_frames:
-            reason = f"relocalization unconfirmed: {agree} of {c.global_confirm_frames} frames agree ({account})"
-            return self._reject(stamp, prediction, "global", reason, n, timings)
+            if c.global_decisive_ratio is None or al.runner_up >= c.global_decisive_ratio:
+                reason = f"relocalization unconfirmed: {agree} of {c.global_confirm_frames} frames agree ({account})"
+                return self._reject(stamp, prediction, "global", reason, n, timings)
+            log.info("global pose decisive (runner-up %.2f of its fitness < %.2f): accepted unconfirmed", al.runner_up,
+                     c.global_decisive_ratio)
         self._confirmed = [] if self._pending is None else self._pending.track[:-1]
         self._initial_pose = None
         self._pending = None
