@@ -147,6 +147,7 @@ fflogo_localizer:
       global_confirm_frames: 2  # a whole-map global pose is accepted once the searches of this many frames in a row agree (1 = off)
       global_confirm_max_misses: 1  # failed searches tolerated in a row between two that agree on the global pose
       global_decisive_ratio: 0.7  # a whole-map pose whose best rival (> global_distinct_distance away) fits below this share of its fitness is accepted without confirmation (0 = off: every one waits) (0.0 = None)
+      global_decisive_clear_rivals: true  # that test's rivals only among hypotheses the camera's free space does not contradict
       pending_track_max_failures: 3  # LocalizerConfig.pending_track_max_failures (see its comment in fflogo_core)
       global_crop_radius: 10.0  # global localization: radius (m) of each candidate map crop
       global_grid_stride: 6.0  # global localization: grid stride (m) of candidate crops

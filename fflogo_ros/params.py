@@ -158,6 +158,7 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "global_ff_hypotheses": "global localization: FF coarse poses per map crop",
     "global_confirm_frames": "a whole-map global pose is accepted once the searches of this many frames in a row agree (1 = off)",
     "global_confirm_max_misses": "failed searches tolerated in a row between two that agree on the global pose",
+    "global_decisive_clear_rivals": "that test's rivals only among hypotheses the camera's free space does not contradict",
     "global_decisive_ratio": "a whole-map pose whose best rival (> global_distinct_distance away) fits below this share "
                              "of its fitness is accepted without confirmation (0 = off: every one waits)",
     "global_polish_top": "global localization: ICP-polish only this many best-ranked FF poses",

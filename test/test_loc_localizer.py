@@ -137,8 +137,8 @@ def test_state_transitions_tracking_rejected_lost_relocalized(localizer_factory,
     assert seen[4] == ("tracking", "tracking")
     assert seen[5][0] == "rejected" and seen[6][0] == "rejected"
     assert seen[7][0] == "lost"  # third rejection in a row: lost, global localization tried on the same frame
-    assert seen[8] == ("lost", "global")  # the first good frame's global pose, flagged until a second search agrees
-    assert seen[9] == ("tracking", "global")  # relocalized
+    assert seen[8] == ("tracking", "global")  # the first good frame's global pose: decisive here, so accepted at once
+    assert seen[9] == ("tracking", "tracking")  # relocalized
     assert all(s == ("tracking", "tracking") for s in seen[10:])
 
 
@@ -210,8 +210,8 @@ def test_long_gap_is_reacquired_on_the_newest_frame(localizer_factory, scene: Sy
     te = registration_errors(e.pose, truth)[1]
     if reacquire:
         assert e.accepted and e.mode == "global" and te < 0.05, e.reason
-    else:
-        assert not e.accepted and "reacquire" not in e.reason
+    else:  # without it the frame is lost and the whole-map search runs (decisive here: placed too), never the reacquire
+        assert "reacquire" not in e.timings and "global" in e.timings and "reacquire" not in e.reason
 
 
 def test_after_a_reacquire_the_track_goes_on_where_the_scene_fits_less(localizer_factory, scene: SyntheticScene) -> None:
@@ -589,6 +589,30 @@ def test_the_search_reports_its_best_rivals_share_of_the_accepted_fitness() -> N
     assert best is hyps[0] and best.runner_up == pytest.approx(0.6 / 0.8) and "runner-up 0.75" in why, why
     best, _, _ = gl._best(hyps[:2], frame_pts)
     assert best is hyps[0] and best.runner_up == 0.0
+
+
+@pytest.mark.parametrize("clear", [True, False])
+def test_a_rival_the_cameras_free_space_contradicts_makes_no_pose_wait(clear: bool) -> None:
+    """The right pose of the wall frame and a rival 3 m along the wall, behind the map's post (contradicted), at 0.8
+    of its fitness: with global_decisive_clear_rivals the contradicted rival does not count for the decisive test
+    (runner_up 0: no other rival); it still counts for ambiguity (at 0.9 of it the search is ambiguous either way)."""
+    from fflogo_core.localization.alignment import Alignment
+    from fflogo_core.localization.globalloc import GlobalLocalizer
+    from fflogo_core.localization.map import LocalizationMap
+
+    map_pts, frame_pts = _wall_and_post()
+    cfg = LocalizerConfig(T_base_sensor=np.eye(4), global_decisive_clear_rivals=clear)
+    gl = GlobalLocalizer(LocalizationMap(map_pts, cfg.map_voxel), cfg, register_fn=None)
+    shifted = xyz_rpy_to_matrix((0.0, 3.0, 0.0), (0.0, 0.0, 0.0))
+    for share, ambiguous in ((0.8, False), (0.9, True)):
+        hyps = [Alignment(T, f, 0.01, np.eye(6) * 1e-6, 900, 1.0) for T, f in ((np.eye(4), 0.8), (shifted, 0.8 * share))]
+        best, _, why = gl._best(hyps, frame_pts)
+        if ambiguous:
+            assert best is None and "ambiguous" in why, why
+            continue
+        assert best is hyps[0], why
+        assert (hyps[1].free_space > 0.02) == clear  # the rival's free space is measured only for this test
+        assert best.runner_up == pytest.approx(0.0 if clear else share)
 
 
 @pytest.mark.parametrize("ratio, rival, accepted", [(0.7, 0.5, [True, True]), (0.7, 0.8, [False, True]),

@@ -28,7 +28,7 @@ class Alignment:
     num_inliers: int
     condition_ratio: float
     free_space: float = 0.0  # map points put in front of what the camera saw, per frame point (global search only)
-    runner_up: float = 1.0  # the best distinct rival's fitness over this one's (global search's accepted pose only)
+    runner_up: float = 1.0  # the best distinct rival's fitness over this one's (global_decisive_ratio; accepted global poses)
 
 
 @dataclass

@@ -291,6 +291,12 @@ class LocalizerConfig:
     # below 0.7); every search whose best was wrong had a rival at >= 0.90 of it (ambiguous); the rooms drive's
     # alias, accepted once before the free-space veto, had 0.78 (BENCHMARKS.md, "A decisive global pose"). None: off.
     global_decisive_ratio: float | None = 0.7
+    # Rivals for that test only among hypotheses the camera's free space does not contradict (global_max_free_space):
+    # a place the camera saw through is no place the robot could be. They still make a search ambiguous (the veto
+    # only ever rejects). Only rivals at >= global_decisive_ratio are checked (a check is a pass over the map points in
+    # view). On 400 searches (today's search) 201 of 240 accepted poses were then decisive against 79 (BENCHMARKS.md,
+    # "A decisive global pose").
+    global_decisive_clear_rivals: bool = True
     # The frames tracked from a pending (unconfirmed) global pose: after this many rejected in a row it is dropped, so
     # that the next search comes sooner (a look-alike does not track: real-time runs tracked all or none of them)
     pending_track_max_failures: int = 3

@@ -235,6 +235,20 @@ class GlobalLocalizer:
             log.debug("global: FF-LOGO on %d crop points: %.2f s", len(crop), time.perf_counter() - t)
         return out
 
+    def _rival(self, best: Alignment, hyps: list[Alignment], view: FreeSpaceView | None = None,
+               num_points: int = 0, unchecked_below: float = 0.0) -> Alignment | None:
+        """The best-fitting hypothesis more than global_distinct_distance from best (None when there is none); with a
+        view, one the camera's free space contradicts is skipped, unless it fits below unchecked_below x best's
+        fitness (then it is returned unchecked: each check costs a pass over the map points in view)."""
+        for other in sorted(hyps, key=lambda h: -h.fitness):
+            if other is best or pose_jump(best.pose, other.pose)[0] <= self.cfg.global_distinct_distance:
+                continue
+            if view is not None and other.fitness >= unchecked_below * best.fitness \
+                    and self.contradicted(view, other, num_points):
+                continue
+            return other
+        return None
+
     def _best(self, hyps: list[Alignment], fine_points: np.ndarray | None = None) -> tuple[Alignment | None, Alignment | None, str]:
         """Highest-fitness hypothesis that passes the gate, is not contradicted by the camera's free space (the
         frame's fine_points; not checked without them) and is not ambiguous (or None), the highest that passes the
@@ -253,12 +267,10 @@ class GlobalLocalizer:
             return None, None, (f"the camera's free space contradicts all {len(ok)} that passed the gate (best: "
                                 f"fitness {ranked[0].fitness:.3f}, {ranked[0].free_space:.4f} map points in view per "
                                 "frame point)")
-        best.runner_up = 0.0
-        for other in sorted(hyps, key=lambda h: -h.fitness):  # runner-up among all hypotheses, passing or not
-            if other is best or pose_jump(best.pose, other.pose)[0] <= c.global_distinct_distance:
-                continue
-            best.runner_up = other.fitness / max(best.fitness, 1e-12)
-            if best.runner_up >= c.global_ambiguity_ratio:
-                return None, best, f"ambiguous: fitness {best.fitness:.3f} vs {other.fitness:.3f} at {pose_jump(best.pose, other.pose)[0]:.2f} m"
-            break
+        other = self._rival(best, hyps)  # among all hypotheses, passing or not, contradicted or not
+        if other is not None and other.fitness >= c.global_ambiguity_ratio * best.fitness:
+            return None, best, f"ambiguous: fitness {best.fitness:.3f} vs {other.fitness:.3f} at {pose_jump(best.pose, other.pose)[0]:.2f} m"
+        if c.global_decisive_clear_rivals and c.global_decisive_ratio is not None:
+            other = self._rival(best, hyps, view, n, c.global_decisive_ratio)
+        best.runner_up = 0.0 if other is None else other.fitness / max(best.fitness, 1e-12)
         return best, best, f"best fitness {best.fitness:.3f}, runner-up {best.runner_up:.2f} of it"
