@@ -287,8 +287,8 @@ class LocalizerConfig:
     global_confirm_max_misses: int = 1
     # A decisive whole-map pose needs no confirmation: one whose best distinct rival (any hypothesis more than
     # global_distinct_distance away) fits below this share of its fitness is accepted at once. On 400 searches of 8
-    # matcher drives (every 4th frame) every accepted pose was right, its rival at 0.53-0.85 of it (median 0.75, 31 %
-    # below 0.7); every search whose best was wrong had a rival at >= 0.90 of it (ambiguous); the rooms drive's
+    # matcher drives (every 4th frame) every accepted pose was right, its rival at 0.53-0.85 of it (median 0.75, 33 %
+    # below 0.7); every search whose best was wrong had a rival at >= 0.91 of it (ambiguous); the rooms drive's
     # alias, accepted once before the free-space veto, had 0.78 (BENCHMARKS.md, "A decisive global pose"). None: off.
     global_decisive_ratio: float | None = 0.7
     # Rivals for that test only among hypotheses the camera's free space does not contradict (global_max_free_space):

@@ -12,9 +12,10 @@ that same frame; with wheel odometry, a lost frame is first tracked from the odo
 `odometry_bridge_max_distance` of odometry motion since the last pose, jump limits grown by `odometry_bridge_error`),
 and searched for only when that fails; after such a bridge every pose must agree with the odometry's dead reckoning
 from the last pose before the loss (`odometry_bridge_floor`) until a whole-map search places the robot. A pose of a
-whole-map search is accepted only once the searches of `global_confirm_frames` frames in a row agree on it, or at once
-when decisive (its best distinct rival fits below `global_decisive_ratio` of it) (one failed search between them tolerated; frames in between, given to `catch_up`, are tracked from it, and a pending pose
-they cannot track is dropped); after a global pose the first `catch_up_full_frames` caught-up frames take the full
+whole-map search is accepted at once when decisive (its best distinct rival fits below `global_decisive_ratio` of
+it), else only once the searches of `global_confirm_frames` frames in a row agree on it (one failed search between
+them tolerated; frames in between, given to `catch_up`, are tracked from it, and a pending pose they cannot track is
+dropped); after a global pose the first `catch_up_full_frames` caught-up frames take the full
 tracking path. A frame that is not accepted still gets a pose (the prediction) once the robot was localized,
 flagged with status 'rejected' or 'lost'.
 """
