@@ -150,7 +150,8 @@ class GlobalLocalizer:
             seeds += [T for _, T in self.planar().search(coarse.points, coarse.weights, center, radius)]
         if c.global_method != "planar" and ff_frame is not None:
             seeds += self._ff_seeds(ff_frame, frame, initial_pose, radius)
-        hyps = self.polish_all(frame, seeds, polish_points, fine_iterations=iterations[1], wide_iterations=iterations[0])
+        hyps = self.polish_all(frame, seeds, polish_points, fine_iterations=iterations[1],
+                               wide_iterations=iterations[0])
         return hyps + self._ff_logo(fine_points, frame, hyps, initial_pose)
 
     def free_space_view(self, fine_points: np.ndarray) -> FreeSpaceView | None:
