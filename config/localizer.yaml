@@ -113,6 +113,8 @@ fflogo_localizer:
       fallback_keeps_velocity: true  # LocalizerConfig.fallback_keeps_velocity (see its comment in fflogo_core)
       catch_up_jump_velocity: true  # after a fallback that kept the track's velocity, a catch-up frame ICP cannot place is tried at the velocity of the fallback's correction too (a turn the model missed)
       fallback_polish_iterations: 40  # ICP iterations of the fine stage of the fallback's polish (0: polish_icp_iterations)
+      fallback_polish_points: 700  # frame points (evenly thinned) of the fine stage of the fallback's polish, then the best by tracking's ICP on all (0: all points, no ICP after)
+      seed_rank_points: 500  # frame points (evenly thinned) of the quick score that ranks coarse seeds for the polish (0: all)
       covariance_profile_max_shift: 0.0  # published covariance: also raised along base x / y where the pose shifted by up to this (m) still fits covariance_profile_ratio of it (0: the Hessian alone)
       covariance_profile_ratio: 0.95  # published covariance: the share of the pose's fitness a shifted pose must keep to count as indistinguishable
       covariance_floor_translation: 0.02  # published covariance: std (m) added in quadrature to x, y, z (the stereo's systematic error, which the Hessian cannot show; 0: the Hessian alone)

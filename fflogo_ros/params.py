@@ -170,6 +170,9 @@ LOCALIZER_PARAMS: dict[str, str] = {
     "polish_icp_iterations": "ICP iterations per stage of the coarse-to-fine polish of global and check hypotheses (and "
                              "the wide stage of the fallback's)",
     "fallback_polish_iterations": "ICP iterations of the fine stage of the fallback's polish (0: polish_icp_iterations)",
+    "fallback_polish_points": "frame points (evenly thinned) of the fine stage of the fallback's polish, then the best by "
+                              "tracking's ICP on all (0: all points, no ICP after)",
+    "seed_rank_points": "frame points (evenly thinned) of the quick score that ranks coarse seeds for the polish (0: all)",
     "covariance_profile_max_shift": "published covariance: also raised along base x / y where the pose shifted by up to "
                                     "this (m) still fits covariance_profile_ratio of it (0: the Hessian alone)",
     "covariance_profile_ratio": "published covariance: the share of the pose's fitness a shifted pose must keep to count "

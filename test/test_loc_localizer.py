@@ -8,6 +8,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+import fflogo_core.localization.localizer as localizer_module
 from fflogo_core.geometry import registration_errors, xyz_rpy_to_matrix
 from fflogo_core.localization import Localizer, LocalizerConfig
 from fflogo_core.localization.synthetic import T_BASE_CAMERA, SyntheticScene, drive, make_scene
@@ -699,15 +700,49 @@ def test_a_fallback_that_finds_the_tracked_pose_again_is_judged_as_tracking(loca
 def test_the_fallback_polishes_its_candidates_for_fallback_polish_iterations(localizer_factory, scene: SyntheticScene,
                                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """The fallback's fine polish stage runs fallback_polish_iterations (a spin's candidate converges slowly along an
-    aisle: on vga_ware 20 stopped 0.35 m off), the searches keep polish_icp_iterations."""
-    loc = localizer_factory(fallback_polish_iterations=33)
+    aisle: on vga_ware 20 stopped 0.35 m off) on fallback_polish_points of the frame."""
+    loc = localizer_factory(fallback_polish_iterations=33, fallback_polish_points=123)
     seen, polish = [], loc.global_localizer.polish_all
-    monkeypatch.setattr(loc.global_localizer, "polish_all",
-                        lambda frame, seeds, *a, **k: seen.append(k.get("fine_iterations", 0)) or polish(frame, seeds, *a, **k))
+    monkeypatch.setattr(loc.global_localizer, "polish_all", lambda frame, seeds, *a, **k: seen.append(
+        (k.get("fine_iterations", 0), k.get("fine_points", 0))) or polish(frame, seeds, *a, **k))
     T = xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3))
     sensor = loc._valid(scene.frame(T, np.random.default_rng(3)))
     assert loc._fallback(sensor, loc._frame(sensor), T) is not None
-    assert seen == [33]
+    assert seen == [(33, 123)]
+
+
+@pytest.mark.parametrize("points", [0, 150])
+def test_a_fallback_polished_on_part_of_the_frame_ends_with_icp_on_all_of_it(
+        localizer_factory, scene: SyntheticScene, monkeypatch: pytest.MonkeyPatch, points: int) -> None:
+    """With fallback_polish_points below the frame's size the best hypothesis gets tracking's ICP on the whole frame
+    (once), and lands on the truth; with 0 the polish already used all of it and no ICP follows."""
+    loc = localizer_factory(fallback_polish_points=points)
+    calls, icp = [], localizer_module.icp_point_to_plane
+    monkeypatch.setattr(localizer_module, "icp_point_to_plane",
+                        lambda lmap, frame, *a: calls.append(len(frame.points)) or icp(lmap, frame, *a))
+    T = xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3))
+    sensor = loc._valid(scene.frame(T, np.random.default_rng(3)))
+    frame = loc._frame(sensor)
+    al = loc._fallback(sensor, frame, T @ xyz_rpy_to_matrix((0.15, 0.0, 0.0), (0.0, 0.0, 0.1)))
+    assert calls == ([len(frame.points)] if points else [])
+    assert registration_errors(al.pose, T)[1] < 0.03
+
+
+def test_coarse_seeds_are_ranked_on_seed_rank_points_of_the_frame(localizer_factory, scene: SyntheticScene,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """The quick ranking before the polish scores seed_rank_points of the frame (evenly thinned) and still puts the
+    true pose ahead of poses a metre or 40 degrees off."""
+    loc = localizer_factory(seed_rank_points=200)
+    T = xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3))
+    frame = loc._frame(loc._valid(scene.frame(T, np.random.default_rng(3))))
+    assert len(frame.points) > 400
+    sizes, fitness = [], loc.map.fitness
+    monkeypatch.setattr(loc.map, "fitness", lambda pts, *a: sizes.append(len(pts)) or fitness(pts, *a))
+    wrong = [T @ xyz_rpy_to_matrix((1.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+             T @ xyz_rpy_to_matrix((0.0, 0.0, 0.0), (0.0, 0.0, 0.7))]
+    top = loc.global_localizer._ranked(wrong + [T], frame, 1)
+    assert sizes == [200, 200, 200]
+    np.testing.assert_array_equal(top[0], T)
 
 
 def _blinded(loc: Localizer, scene: SyntheticScene, poses: list[tuple[float, np.ndarray]], blind: range,

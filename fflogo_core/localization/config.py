@@ -163,6 +163,16 @@ class LocalizerConfig:
     # converges slowly along an aisle under the Tukey kernel; on vga_ware in real time 20 stopped 0.35 m off the pose
     # that 30 reach (fitness 0.52 against 0.67), and that pose was accepted.
     fallback_polish_iterations: int = 40
+    # The fallback's fine polish stage on at most this many frame points, evenly thinned (0 = all), and then the best
+    # hypothesis by tracking's ICP on the whole frame. 700: 104 fallbacks of 8 drives 30 % cheaper, their poses 1.70
+    # -> 1.79 cm off; in lockstep the same accepted frames on 8 drives (vga_ware's TE p95 5.8 -> 6.7 cm, the others
+    # within 0.1 cm); in real time the kidnap's pose sooner in 5 of 5 rounds on two drives (BENCHMARKS.md, "A cheaper
+    # fallback").
+    fallback_polish_points: int = 700
+    # Coarse seeds (the fallback's FF poses and spins, the FF global search's poses) are ranked for the polish by one
+    # scoring pass on at most this many frame points, evenly thinned (0 = all). 500: the same poses on 104 of 104
+    # fallbacks and in lockstep on 8 drives, each fallback 9 % cheaper (BENCHMARKS.md, "A cheaper fallback").
+    seed_rank_points: int = 500
     # The published covariance also from the fitness profile (covariance.profile_inflated): the pose shifted along
     # base x and y by eval_distance, 2 x eval_distance, ... up to this (m), scored on 500 frame points; where a shift
     # fits >= covariance_profile_ratio of the pose, the variance along that axis is at least that shift squared.
@@ -339,6 +349,9 @@ class LocalizerConfig:
         if not float(self.covariance_floor_translation) >= 0.0 or not float(self.covariance_floor_rotation_deg) >= 0.0:
             raise ValueError(f"covariance_floor_translation and covariance_floor_rotation_deg must be >= 0, got "
                              f"{self.covariance_floor_translation}, {self.covariance_floor_rotation_deg}")
+        if int(self.fallback_polish_points) < 0 or int(self.seed_rank_points) < 0:
+            raise ValueError("fallback_polish_points and seed_rank_points must be >= 0 (0: all frame points), got "
+                             f"{self.fallback_polish_points}, {self.seed_rank_points}")
         if int(self.fallback_polish_iterations) < 0:
             raise ValueError(f"fallback_polish_iterations must be >= 0 (0: polish_icp_iterations), got "
                              f"{self.fallback_polish_iterations}")

@@ -190,9 +190,10 @@ class GlobalLocalizer:
         return [prediction] + self._ranked(seeds, frame, max(count - 1, 0))
 
     def _ranked(self, seeds: list[np.ndarray], frame: FramePoints, top: int) -> list[np.ndarray]:
-        """The top seeds by one KD-tree pass at the ICP distance (coarse poses are a voxel or two off); only these get
-        the ICP polish, which costs ~100x more."""
-        quick = [score(self.map, frame, T, self.cfg.icp_max_distance).fitness for T in seeds]
+        """The top seeds by one KD-tree pass at the ICP distance on seed_rank_points of the frame (coarse poses are a
+        voxel or two off); only these get the ICP polish, which costs ~100x more."""
+        thin = thinned(frame, self.cfg.seed_rank_points)
+        quick = [self.map.fitness(thin.points, T, self.cfg.icp_max_distance) for T in seeds]
         return [seeds[i] for i in np.argsort(-np.asarray(quick), kind="stable")[:top]]
 
     def _coarse_frame(self, fine_points: np.ndarray) -> FramePoints:

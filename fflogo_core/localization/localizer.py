@@ -522,8 +522,9 @@ class Localizer:
         return f"ambiguous: fitness {pose.fitness:.3f} < {fit:.3f} of a pose {dist:.2f} m away"
 
     def _fallback(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray) -> Alignment | None:
-        """Best polished hypothesis near the prediction: FF on the crop (cached descriptors), the local correlative
-        search, or the full FF-LOGO pipeline on the crop."""
+        """Best polished hypothesis near the prediction (hypotheses: FF on the crop (cached descriptors), the local
+        correlative search, or the full FF-LOGO pipeline on the crop); tracking's ICP on the whole frame follows a
+        polish on fallback_polish_points of it."""
         c = self.cfg
         gl = self.global_localizer
         ff_frame = self._ff_frame(frame) if c.fallback == "ff" else None
@@ -540,8 +541,15 @@ class Localizer:
             except ValueError as exc:
                 log.info("FF-LOGO fallback failed: %s", exc)
                 return None
-        polished = gl.polish_all(frame, hyps, fine_iterations=c.fallback_polish_iterations)
-        return max(polished, key=lambda a: a.fitness, default=None)
+        polished = gl.polish_all(frame, hyps, fine_points=c.fallback_polish_points,
+                                 fine_iterations=c.fallback_polish_iterations)
+        best = max(polished, key=lambda a: a.fitness, default=None)
+        if best is None or not 0 < c.fallback_polish_points < len(frame.points):
+            return best
+        # polished on part of the frame: the best one gets tracking's ICP on all of it
+        T = icp_point_to_plane(self.map, frame, best.pose, c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale,
+                               c.icp_min_step)
+        return score(self.map, frame, T, c.eval_distance)
 
     def _refine(self, frame: FramePoints, prediction: np.ndarray, timings: dict[str, float]) -> np.ndarray:
         """Tracking refinement: FF-LOGO (LOGO from the best-fitting of the FF coarse poses and the prediction), LOGO
