@@ -2,8 +2,8 @@
 each --variant too (the run follows the default's result): time, pose and fitness against the default's, error
 against the truth. A check of the fallback's cost and result, not a timed benchmark (run it alone).
 
-    python tools/fallback_variants.py bags/demo/demo out/drives/vga_ware/demo \\
-        --variant "all_points:seed_rank_points=0" --variant "fine1000:fallback_polish_points=1000"
+    python tools/fallback_variants.py bags/demo/demo out/drives/vga_ware/demo --base "fallback_polish_points=0" \\
+        --variant "all_points:seed_rank_points=0" --variant "fine700:fallback_polish_points=700"
 """
 from __future__ import annotations
 
@@ -19,10 +19,11 @@ from fflogo_core.localization.gating import pose_jump
 from fflogo_core.localization.localizer import Localizer
 
 
-def fallbacks(bag: str, variants: list[tuple[str, dict]]) -> list[dict]:
-    """Per fallback of the drive's lockstep run: {variant: (seconds, Alignment or None, error m or nan)}."""
+def fallbacks(bag: str, variants: list[tuple[str, dict]], base_over: dict) -> list[dict]:
+    """Per fallback of the drive's lockstep run on the default config with base_over: {variant: (seconds, Alignment
+    or None, error m or nan)}; each variant's fields are set on top of base_over."""
     drive = read_drive(bag)
-    base = LocalizerConfig(T_base_sensor=drive.T_base_sensor)
+    base = dataclasses.replace(LocalizerConfig(T_base_sensor=drive.T_base_sensor), **base_over)
     loc = Localizer(drive.map_points, base)
     default_fallback, rows, now = loc._fallback, [], [0.0]
 
@@ -33,9 +34,9 @@ def fallbacks(bag: str, variants: list[tuple[str, dict]]) -> list[dict]:
             loc.cfg = loc.global_localizer.cfg = dataclasses.replace(base, **over)
             t = time.perf_counter()
             al = default_fallback(sensor, frame, prediction)
+            seconds = time.perf_counter() - t
             truth = drive.truth.get(round(now[0], 6))
-            err = pose_jump(al.pose, truth)[0] if al is not None and truth is not None else np.nan
-            row[name] = (time.perf_counter() - t, al, err)
+            row[name] = (seconds, al, pose_jump(al.pose, truth)[0] if al is not None and truth is not None else np.nan)
         loc.cfg = loc.global_localizer.cfg = base
         rows.append(row)
         return row["default"][1]
@@ -52,11 +53,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("bags", nargs="+")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...")
+    ap.add_argument("--base", default="", metavar="KEY=VALUE,...", help="fields of the run's own config (the 'default' "
+                    "row), under every variant too")
     args = ap.parse_args()
     variants = [parse_variant(v) for v in args.variant]
+    base_over = parse_variant("base:" + args.base)[1]
     rows = []
     for bag in args.bags:
-        rows += fallbacks(bag, variants)
+        rows += fallbacks(bag, variants, base_over)
         print(f"{bag}: {len(rows)} fallbacks so far", flush=True)
     print(f"\n{len(rows)} fallbacks\n\n| variant | ms median / mean | pose unlike the default's (> 5 cm / 1 deg) | "
           "fitness minus the default's: min / median / max | error median / p95 (cm) | > 0.3 m off |\n"

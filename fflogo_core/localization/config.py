@@ -171,7 +171,7 @@ class LocalizerConfig:
     fallback_polish_points: int = 700
     # Coarse seeds (the fallback's FF poses and spins, the FF global search's poses) are ranked for the polish by one
     # scoring pass on at most this many frame points, evenly thinned (0 = all). 500: the same poses on 104 of 104
-    # fallbacks and in lockstep on 8 drives, each fallback 9 % cheaper (BENCHMARKS.md, "A cheaper fallback").
+    # fallbacks and in lockstep on 8 drives, each fallback 10 % cheaper (BENCHMARKS.md, "A cheaper fallback").
     seed_rank_points: int = 500
     # The published covariance also from the fitness profile (covariance.profile_inflated): the pose shifted along
     # base x and y by eval_distance, 2 x eval_distance, ... up to this (m), scored on 500 frame points; where a shift

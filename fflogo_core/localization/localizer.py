@@ -281,8 +281,7 @@ class Localizer:
         """The catch-up's ICP from start, or None when the tracking gate (jumps from prediction) or fitness_drop_ratio
         of the recent fitness rejects it."""
         c = self.cfg
-        T = icp_point_to_plane(self.map, frame, start, c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale,
-                               c.icp_min_step)
+        T = icp_point_to_plane(self.map, frame, start, *self._icp_settings)
         al = score(self.map, frame, T, c.eval_distance)
         if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
                     al.covariance).accepted:
@@ -521,6 +520,12 @@ class Localizer:
         log.info("pose ambiguous: fitness %.3f vs %.3f at %.2f m", pose.fitness, fit, dist)
         return f"ambiguous: fitness {pose.fitness:.3f} < {fit:.3f} of a pose {dist:.2f} m away"
 
+    @property
+    def _icp_settings(self) -> tuple[float, int, float, float]:
+        """Tracking's ICP settings (max distance, iterations, kernel scale, min step), as icp_point_to_plane takes them."""
+        c = self.cfg
+        return c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step
+
     def _fallback(self, sensor: np.ndarray, frame: FramePoints, prediction: np.ndarray) -> Alignment | None:
         """Best polished hypothesis near the prediction (hypotheses: FF on the crop (cached descriptors), the local
         correlative search, or the full FF-LOGO pipeline on the crop); tracking's ICP on the whole frame follows a
@@ -547,15 +552,14 @@ class Localizer:
         if best is None or not 0 < c.fallback_polish_points < len(frame.points):
             return best
         # polished on part of the frame: the best one gets tracking's ICP on all of it
-        T = icp_point_to_plane(self.map, frame, best.pose, c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale,
-                               c.icp_min_step)
+        T = icp_point_to_plane(self.map, frame, best.pose, *self._icp_settings)
         return score(self.map, frame, T, c.eval_distance)
 
     def _refine(self, frame: FramePoints, prediction: np.ndarray, timings: dict[str, float]) -> np.ndarray:
         """Tracking refinement: FF-LOGO (LOGO from the best-fitting of the FF coarse poses and the prediction), LOGO
         from the prediction, or one weighted point-to-plane ICP from it."""
         c = self.cfg
-        args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
+        args = self._icp_settings
         if c.tracking_refiner == "icp":
             return icp_point_to_plane(self.map, frame, prediction, *args)
         start = prediction
@@ -687,7 +691,7 @@ class Localizer:
         next frame's search is compared with where the robot got to. After pending_track_max_failures rejected frames
         in a row the pending pose is dropped."""
         c = self.cfg
-        args = (c.icp_max_distance, c.icp_max_iterations, c.icp_kernel_scale, c.icp_min_step)
+        args = self._icp_settings
         tracked = 0
         for points, stamp, _ in frames:
             p = self._pending
