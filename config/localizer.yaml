@@ -131,7 +131,7 @@ fflogo_localizer:
       max_consecutive_rejections: 2  # rejections in a row before the track is declared lost and relocalized
       lost_fitness_ratio: 0.5  # a frame neither tracking nor the fallback places, tracked below this x the recent fitness, is lost at once and searched (0 = off: lost after max_consecutive_rejections)
       lost_skip_fallback_gap: 0.15  # such a frame at most this long (s) after the last pose skips the fallback too (0 = off)
-      max_translation_std: 0.0  # gate on the largest translational std (m) of the covariance (0.0 = None)
+      max_translation_std: 0.025  # gate on the largest translational std (m) of the covariance (0.0 = None)
       max_prediction_dt: 1.0  # gaps longer than this (s) predict no motion instead of extrapolating
       odometry_check_translation: 0.05  # odometry and constant velocity predictions further apart (m) than this (slip): LOGO runs from both, the better fit wins
       odometry_check_rotation_deg: 3.0  # the same check on rotation (deg)

@@ -121,7 +121,7 @@ NODE_PARAMS: tuple[Param, ...] = (
 )
 
 # Optional fields whose default is not None: their stand-in (0 / "") still means None (e.g. "no tilt prior").
-OPTIONAL = ("planar_max_tilt_deg", "global_decisive_ratio")
+OPTIONAL = ("planar_max_tilt_deg", "global_decisive_ratio", "max_translation_std")
 # Optional fields where 0 is a value of its own ("off", or feature_voxel_size's "= voxel_size"): -1 stands for None
 # (follow voxel_size) there. Elsewhere 0 stands for None: a gate or a count of 0 would mean nothing.
 ZERO_IS_A_VALUE = ("source_max_range", "feature_voxel_size", "depth_bias_noise_range", "go_max_range")

@@ -268,6 +268,38 @@ def test_the_covariance_floor_widens_the_published_covariance_and_not_the_gate(l
         localizer_factory(covariance_floor_translation=-0.01)
 
 
+@pytest.mark.parametrize("gate", ["default", "off"])
+def test_a_tracked_pose_the_geometry_does_not_fix_is_refused_by_default(localizer_factory, scene: SyntheticScene,
+                                                                        monkeypatch: pytest.MonkeyPatch, gate: str) -> None:
+    """From frame 5 on every pose the node scores has 5 cm of translational std in its point-to-plane covariance (what
+    a slide along a wall scored on a matcher drive: 2.7-6.9 cm, right poses <= 1.8 cm). The default degeneracy gate
+    (max_translation_std 2.5 cm) refuses it, tracking and fallback alike; with the gate off it is published."""
+    real = localizer_module.score
+    slide = {"on": False}
+
+    def scored(*args, **kwargs):
+        al = real(*args, **kwargs)
+        if not slide["on"]:
+            return al
+        cov = al.covariance.copy()
+        cov[1, 1] += 0.05**2
+        return replace(al, covariance=cov)
+
+    monkeypatch.setattr(localizer_module, "score", scored)
+    loc = localizer_factory() if gate == "default" else localizer_factory(max_translation_std=None)
+    assert loc.cfg.max_translation_std == (0.025 if gate == "default" else None)
+    poses = _segment(xyz_rpy_to_matrix((2.5, 2.5, 0.0), (0.0, 0.0, 0.3)), 7, 0.0)
+    before = _run(loc, scene, poses[:5])
+    assert before[-1][0].accepted and before[-1][0].mode == "tracking"
+    slide["on"] = True
+    e = _run(loc, scene, poses[5:6], seed=6)[0][0]
+    if gate == "default":
+        assert not e.accepted and "degenerate: translation std 0.05" in e.reason, e.reason
+        assert "fallback: degenerate" in e.reason  # the fallback's pose is judged by the same gate
+    else:
+        assert e.accepted and e.mode == "tracking"
+
+
 def test_a_catch_up_after_a_fallback_follows_a_turn_the_kept_velocity_misses(localizer_factory,
                                                                             scene: SyntheticScene) -> None:
     """Tracked driving straight, then a fallback places a frame 0.1 s on, already turned 6 deg in place: the track

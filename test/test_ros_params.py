@@ -58,7 +58,7 @@ def test_yaml_matches_demo_robot_and_core_config() -> None:
     cfg = P.Settings(values).localizer_config()
     np.testing.assert_allclose(cfg.T_base_sensor, CAMERA_EXTRINSIC, atol=1e-12)
     default = LocalizerConfig()
-    assert cfg.crop_radius == default.crop_radius and cfg.max_translation_std is None
+    assert cfg.crop_radius == default.crop_radius and cfg.max_translation_std == default.max_translation_std == 0.025
     assert cfg.planar_max_tilt_deg == default.planar_max_tilt_deg and cfg.registration.weights_path is None
 
 

@@ -228,8 +228,13 @@ class LocalizerConfig:
     # periods), the same poses in lockstep on 8 drives and in the jumps bench (BENCHMARKS.md, "A kidnap searched on
     # its own frame")
     lost_skip_fallback_gap: float = 0.15
-    # Optional degeneracy gate: largest translational std (m) from the covariance; None disables it.
-    max_translation_std: float | None = None
+    # Degeneracy gate (tracking, fallback, catch-up): the largest translational std (m) of the point-to-plane
+    # covariance at the pose, before the floors; None disables it. 0.025: a slide along a wall that fitted as well as
+    # the truth (vga_s3100043's frames 187-190, 0.28-0.70 m off at fitness 0.97-0.98) scored 0.027-0.069 m, every
+    # right pose (TE < 0.1 m) of 20 matcher drives in lockstep <= 0.018 m (BENCHMARKS.md, "The final defaults on
+    # twelve new drives"). The Hessian is overconfident where map normals are noisy (a flat wall reads 7 mm), so it
+    # catches the worst slides only
+    max_translation_std: float | None = 0.025
 
     # --- motion model ---------------------------------------------------------------------------------------------
     max_prediction_dt: float = 1.0  # longer gaps: predict "no motion" rather than extrapolate a stale velocity
