@@ -98,7 +98,8 @@ fflogo_localizer:
       search_fine_iterations: 8  # ICP iterations of a global search's fine polish stage (0 = polish_icp_iterations)
       icp_kernel_scale: 0.1  # Tukey kernel scale (m) of tracking ICP
       eval_distance: 0.1  # inlier distance (m) of the fitness / inlier RMSE gate
-      min_fitness: 0.45  # gate: reject a result whose fitness (inlier share at eval_distance) is below this
+      min_fitness: 0.45  # gate: reject a result whose fitness (inlier share at eval_distance, counted as floor_weight_power says) is below this
+      floor_weight_power: 0.5  # the fitness floors (min_fitness, global_min_fitness) count each frame point by its stereo weight to this power (0.5: by its precision 1/sigma, so far noisy stereo counts less); the relative fitness tests use the plain inlier share; 0: the plain share everywhere
       max_inlier_rmse: 0.07  # gate: reject a result whose inlier RMSE (m) is above this
       max_jump_translation: 0.25  # gate: reject a tracking result farther (m) from the prediction than this
       max_jump_rotation_deg: 15.0  # gate: reject a tracking result rotated (deg) from the prediction more than this

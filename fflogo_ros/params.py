@@ -183,7 +183,11 @@ LOCALIZER_PARAMS: dict[str, str] = {
                                     "systematic error, which the Hessian cannot show; 0: the Hessian alone)",
     "covariance_floor_rotation_deg": "published covariance: std (deg) added in quadrature to roll, pitch, yaw",
     "eval_distance": "inlier distance (m) of the fitness / inlier RMSE gate",
-    "min_fitness": "gate: reject a result whose fitness (inlier share at eval_distance) is below this",
+    "min_fitness": "gate: reject a result whose fitness (inlier share at eval_distance, counted as floor_weight_power "
+                   "says) is below this",
+    "floor_weight_power": "the fitness floors (min_fitness, global_min_fitness) count each frame point by its stereo "
+                          "weight to this power (0.5: by its precision 1/sigma, so far noisy stereo counts less); the "
+                          "relative fitness tests use the plain inlier share; 0: the plain share everywhere",
     "max_inlier_rmse": "gate: reject a result whose inlier RMSE (m) is above this",
     "max_jump_translation": "gate: reject a tracking result farther (m) from the prediction than this",
     "max_jump_rotation_deg": "gate: reject a tracking result rotated (deg) from the prediction more than this",

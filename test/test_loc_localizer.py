@@ -878,3 +878,26 @@ def test_the_global_search_asks_the_sources_its_method_names(localizer_factory, 
     stamp, T = drive(scene.size, 1)[0]
     loc.process(scene.frame(T, np.random.default_rng(3)), stamp)
     assert set(calls) == sources
+
+
+@pytest.mark.parametrize("power", [0.5, 0.0])
+def test_a_view_of_far_noisy_stereo_is_judged_by_its_precise_points(localizer_factory, scene: SyntheticScene,
+                                                                     power: float) -> None:
+    """Every frame's points beyond 3.5 m are off by 0.25 m (far stereo): the plain inlier share sits at the floor,
+    0.42-0.48; counted by precision (floor_weight_power 0.5, the default) the floors let the right poses through,
+    with the plain share (0) no frame is placed."""
+    loc = localizer_factory(global_min_fitness=0.45, floor_weight_power=power)
+    rng = np.random.default_rng(7)
+    out = []
+    for stamp, T in _clear_start(6):
+        pts = scene.frame(T, rng).reshape(-1, 3)
+        far = np.linalg.norm(pts, axis=1) > 3.5
+        pts[far] += rng.normal(scale=0.25, size=(int(far.sum()), 3))
+        e = loc.process(pts, stamp)
+        out.append((e.accepted, e.fitness, registration_errors(e.pose, T)[1] if e.accepted else np.nan))
+    placed = [(f, te) for ok, f, te in out if ok]
+    if power == 0.0:
+        assert not placed
+        return
+    assert len(placed) >= 3 and all(te < 0.05 for _, te in placed)
+    assert min(f for f, _ in placed) < 0.45  # the plain share of a placed frame below the floor

@@ -226,3 +226,23 @@ def test_a_decimated_vga_frame_keeps_its_voxel_cells() -> None:
     cells = [{tuple(k) for k in np.floor(p / c.frame_voxel).astype(int)} for p in (full, dec)]
     assert len(cells[1] & cells[0]) >= 0.97 * len(cells[0])
     assert len(tracking_frame(dec, c).points) == c.max_track_points
+
+
+def test_the_floors_fitness_counts_each_point_by_its_stereo_weight() -> None:
+    """score: 60 precise points on a wall fit, 40 noisy ones do not; the plain share is 0.6, the floors' share with
+    weights 9 : 1 to the power 0.5 is (60 x 3) / (60 x 3 + 40) and to the power 1 (60 x 9) / (60 x 9 + 40); power 0
+    leaves the floor at the plain share."""
+    from fflogo_core.localization.alignment import FramePoints, score
+    from fflogo_core.localization.map import LocalizationMap
+
+    y, z = np.meshgrid(np.arange(-2.0, 2.0, 0.05), np.arange(0.0, 2.0, 0.05))
+    lmap = LocalizationMap(np.c_[np.full(y.size, 3.0), y.ravel(), z.ravel()], 0.05, 0.2, 30, 5.0)
+    rng = np.random.default_rng(0)
+    pts = np.c_[np.full(100, 3.0), rng.uniform(-1.5, 1.5, 100), rng.uniform(0.2, 1.8, 100)]
+    pts[60:, 0] += 0.5  # off the wall by 5 x eval_distance
+    frame = FramePoints(pts, np.r_[np.full(60, 9.0), np.full(40, 1.0)])
+    plain = score(lmap, frame, np.eye(4), 0.1)
+    assert plain.fitness == pytest.approx(0.6) and plain.floor_fitness is None and plain.floor == plain.fitness
+    assert score(lmap, frame, np.eye(4), 0.1, 0.5).floor == pytest.approx(180 / 220)
+    assert score(lmap, frame, np.eye(4), 0.1, 1.0).floor == pytest.approx(540 / 580)
+    assert score(lmap, frame, np.eye(4), 0.1, 0.5).fitness == pytest.approx(0.6)

@@ -29,6 +29,12 @@ class Alignment:
     condition_ratio: float
     free_space: float = 0.0  # map points put in front of what the camera saw, per frame point (global search only)
     runner_up: float = 1.0  # the best distinct rival's fitness over this one's (global_decisive_ratio; accepted global poses)
+    floor_fitness: float | None = None  # the inlier share the fitness floors judge (score's floor_weight_power); None: fitness
+
+    @property
+    def floor(self) -> float:
+        """What the fitness floors (min_fitness, global_min_fitness) judge: floor_fitness, else fitness."""
+        return self.fitness if self.floor_fitness is None else self.floor_fitness
 
 
 @dataclass
@@ -122,13 +128,21 @@ def footprint(pose: np.ndarray, points: np.ndarray, margin: float, max_radius: f
     return center, min(max_radius, float(np.linalg.norm(moved - center, axis=1).max()) + margin)
 
 
-def score(lmap: LocalizationMap, frame: FramePoints, pose: np.ndarray, eval_distance: float) -> Alignment:
-    """Fitness, inlier RMSE and weighted point-to-plane covariance of pose against the map (one KD-tree query)."""
+def score(lmap: LocalizationMap, frame: FramePoints, pose: np.ndarray, eval_distance: float,
+          floor_weight_power: float = 0.0) -> Alignment:
+    """Fitness, inlier RMSE and weighted point-to-plane covariance of pose against the map (one KD-tree query); with
+    floor_weight_power p > 0 also the floors' fitness: the inlier share with each point counted by its stereo weight^p
+    (p = 0.5: its precision 1/sigma)."""
     pts = transform_points(pose, frame.points)
     dist, idx = lmap.nearest(pts, eval_distance)
     inl = np.isfinite(dist)
     n_in = int(inl.sum())
     fitness = n_in / max(len(pts), 1)
+    floor = None
+    if floor_weight_power > 0.0 and len(pts):
+        w = frame.weights ** floor_weight_power
+        floor = float(w[inl].sum() / max(float(w.sum()), 1e-12))
     rmse = float(np.sqrt(np.mean(dist[inl] ** 2))) if n_in else float("inf")
     cov = point_to_plane_covariance(pts[inl], lmap.points[idx[inl]], lmap.normals[idx[inl]], pose[:3, 3], frame.weights[inl])
-    return Alignment(pose=pose, fitness=fitness, inlier_rmse=rmse, covariance=cov.covariance, num_inliers=n_in, condition_ratio=cov.condition_ratio)
+    return Alignment(pose=pose, fitness=fitness, inlier_rmse=rmse, covariance=cov.covariance, num_inliers=n_in,
+                     condition_ratio=cov.condition_ratio, floor_fitness=floor)

@@ -123,6 +123,13 @@ class LocalizerConfig:
     # (BENCHMARKS.md, "The gate on matcher stereo"); in the warehouse drive vga_ware it dips to 0.49 for 2 s, which
     # 0.5 lost (0.45 since 2026-12-23: real time 85.5-87 -> 97.5-99.5 % posed, BENCHMARKS.md "The tracking floor").
     min_fitness: float = 0.45
+    # The floors (min_fitness, global_min_fitness) judge the inlier share with each frame point counted by its stereo
+    # weight (1 / (stereo_sigma0 + stereo_sigma_range2 z^2)^2) to this power: 0.5 counts a point by its precision
+    # 1/sigma, so a view of far, noisy stereo is judged by what the camera sees well. On the warehouse drive
+    # vga_s3100034 (frames 131-147, median range 6.3-7.4 m) the truth fits 0.39-0.51 of its points, 0.61-0.67 so
+    # weighted, and the plain share refused 32 frames; the relative tests (fitness_consistency, fitness_drop_ratio, ...)
+    # keep the plain share (BENCHMARKS.md, "The fitness floors count each point by its precision"). 0: the plain share.
+    floor_weight_power: float = 0.5
     # Inlier RMSE of a correct pose is ~ the stereo noise (4-5 cm) at eval_distance 0.1 m; 0.07 m means "smeared".
     max_inlier_rmse: float = 0.07
     # Jump between refined and predicted pose while tracking. Translation: a wheeled robot cannot change its speed

@@ -47,7 +47,8 @@ def gate(
     prediction: np.ndarray | None = None,
     covariance: np.ndarray | None = None,
 ) -> GateResult:
-    """Check one result against the thresholds; the reason names the failed test and its value."""
+    """Check one result against the thresholds (fitness: what the floor judges, Alignment.floor); the reason names the
+    failed test and its value."""
     if not np.isfinite(pose).all():
         return GateResult(False, "non-finite pose")
     if fitness < thresholds.min_fitness:

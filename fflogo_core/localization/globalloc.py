@@ -117,7 +117,7 @@ class GlobalLocalizer:
         for points, dist, kernel, iterations in stages:
             T = np.asarray(icp_point_to_plane_batch(self.map, [points] * len(T), T, dist, iterations, kernel,
                                                     c.icp_min_step))
-        return [score(self.map, frame, X, c.eval_distance) for X in T]
+        return [score(self.map, frame, X, c.eval_distance, c.floor_weight_power) for X in T]
 
     def localize(self, fine_points: np.ndarray, frame: FramePoints, initial_pose: np.ndarray | None = None,
                  ff_frame: Described | None = None, radius: float | None = None) -> tuple[Alignment | None, str]:
@@ -256,7 +256,7 @@ class GlobalLocalizer:
         frame's fine_points; not checked without them) and is not ambiguous (or None), the highest that passes the
         gate (or None), and the reason when none is accepted."""
         c = self.cfg
-        verdicts = [gate(self.thresholds, h.fitness, h.inlier_rmse, h.pose, covariance=h.covariance) for h in hyps]
+        verdicts = [gate(self.thresholds, h.floor, h.inlier_rmse, h.pose, covariance=h.covariance) for h in hyps]
         ok = [h for h, v in zip(hyps, verdicts) if v.accepted]
         if not ok:
             top = max(range(len(hyps)), key=lambda i: hyps[i].fitness, default=None)

@@ -282,8 +282,8 @@ class Localizer:
         of the recent fitness rejects it."""
         c = self.cfg
         T = icp_point_to_plane(self.map, frame, start, *self._icp_settings)
-        al = score(self.map, frame, T, c.eval_distance)
-        if not gate(self._thresholds(*self._jump_limits(stamp)), al.fitness, al.inlier_rmse, T, prediction,
+        al = score(self.map, frame, T, c.eval_distance, c.floor_weight_power)
+        if not gate(self._thresholds(*self._jump_limits(stamp)), al.floor, al.inlier_rmse, T, prediction,
                     al.covariance).accepted:
             return None
         if al.fitness < c.fitness_drop_ratio * self._usual_fitness():
@@ -429,10 +429,10 @@ class Localizer:
         c = self.cfg
         t = time.perf_counter()
         T = self._refine(frame, prediction, timings)
-        al = score(self.map, frame, T, c.eval_distance)
+        al = score(self.map, frame, T, c.eval_distance, c.floor_weight_power)
         self._tracked_fitness = al.fitness
         timings["refine"] = time.perf_counter() - t
-        verdict = gate(self._thresholds(*(limits or self._jump_limits(stamp))), al.fitness, al.inlier_rmse, T, prediction,
+        verdict = gate(self._thresholds(*(limits or self._jump_limits(stamp))), al.floor, al.inlier_rmse, T, prediction,
                        al.covariance)
         usual = self._usual_fitness()
         if verdict.accepted and al.fitness >= c.fitness_consistency * usual:
@@ -452,7 +452,7 @@ class Localizer:
             else:
                 fb_limits = limits or (c.fallback_max_jump_translation, c.fallback_max_jump_rotation_deg)
                 v2 = gate(self._thresholds(*fb_limits),
-                          fb.fitness, fb.inlier_rmse, fb.pose, prediction, fb.covariance)
+                          fb.floor, fb.inlier_rmse, fb.pose, prediction, fb.covariance)
                 if v2.accepted:
                     candidates.append((fb, "fallback"))
                 else:
@@ -553,7 +553,7 @@ class Localizer:
             return best
         # polished on part of the frame: the best one gets tracking's ICP on all of it
         T = icp_point_to_plane(self.map, frame, best.pose, *self._icp_settings)
-        return score(self.map, frame, T, c.eval_distance)
+        return score(self.map, frame, T, c.eval_distance, c.floor_weight_power)
 
     def _refine(self, frame: FramePoints, prediction: np.ndarray, timings: dict[str, float]) -> np.ndarray:
         """Tracking refinement: FF-LOGO (LOGO from the best-fitting of the FF coarse poses and the prediction), LOGO
@@ -700,8 +700,8 @@ class Localizer:
                 continue
             prediction = p.motion.predict(stamp)  # constant velocity along the track (none yet: its last pose)
             T = icp_point_to_plane(self.map, frame, prediction, *args)
-            al = score(self.map, frame, T, c.eval_distance)
-            if gate(self._thresholds(*self._reach(stamp - p.stamp)), al.fitness, al.inlier_rmse, T, prediction,
+            al = score(self.map, frame, T, c.eval_distance, c.floor_weight_power)
+            if gate(self._thresholds(*self._reach(stamp - p.stamp)), al.floor, al.inlier_rmse, T, prediction,
                     al.covariance).accepted and al.fitness >= c.fitness_drop_ratio * p.track[-1].fitness:
                 p.pose, p.stamp = T, stamp
                 p.motion.update(T, stamp)
