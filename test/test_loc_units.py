@@ -188,6 +188,9 @@ def test_config_round_trip_and_validation() -> None:
         LocalizerConfig.from_dict({"no_such_key": 1})
     with pytest.raises(ValueError, match="4x4"):
         LocalizerConfig(T_base_sensor=np.eye(3))
+    for bad in (-0.5, float("nan")):
+        with pytest.raises(ValueError, match="floor_weight_power"):
+            LocalizerConfig(floor_weight_power=bad)
 
 
 def test_odometry_buffer_interpolates_and_extrapolates_briefly() -> None:

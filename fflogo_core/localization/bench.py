@@ -200,7 +200,8 @@ def evaluate_gicp(drive: Drive, results: list[tuple[int, np.ndarray, float]]) ->
 
 
 def truth_fitness(drive: Drive, loc: Localizer) -> dict:
-    """Fitness (at eval_distance, on the tracking frame, as the gate sees it) of each frame's ground-truth pose."""
+    """Fitness (the plain inlier share at eval_distance, on the tracking frame, as the relative tests see it; the floors
+    judge the precision-weighted share, Alignment.floor) of each frame's ground-truth pose."""
     c = loc.cfg
     fits = [score(loc.map, tracking_frame(valid_points(pts, c), c), drive.truth[round(stamp, 6)], c.eval_distance).fitness
             for stamp, pts in drive.frames if round(stamp, 6) in drive.truth]

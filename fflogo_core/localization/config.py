@@ -353,6 +353,8 @@ class LocalizerConfig:
         self.T_base_sensor = T
         if int(self.global_confirm_frames) < 1:
             raise ValueError(f"global_confirm_frames must be >= 1 (1: off), got {self.global_confirm_frames}")
+        if not float(self.floor_weight_power) >= 0.0 or not np.isfinite(float(self.floor_weight_power)):
+            raise ValueError(f"floor_weight_power must be a finite number >= 0 (0: the plain share), got {self.floor_weight_power!r}")
         if int(self.catch_up_full_frames) < 0:
             raise ValueError(f"catch_up_full_frames must be >= 0, got {self.catch_up_full_frames}")
         if not float(self.covariance_profile_max_shift) >= 0.0 or not 0.0 < float(self.covariance_profile_ratio) <= 1.0:
