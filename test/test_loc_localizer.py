@@ -894,10 +894,11 @@ def test_a_view_of_far_noisy_stereo_is_judged_by_its_precise_points(localizer_fa
         far = np.linalg.norm(pts, axis=1) > 3.5
         pts[far] += rng.normal(scale=0.25, size=(int(far.sum()), 3))
         e = loc.process(pts, stamp)
-        out.append((e.accepted, e.fitness, registration_errors(e.pose, T)[1] if e.accepted else np.nan))
-    placed = [(f, te) for ok, f, te in out if ok]
+        out.append((e.accepted, e.fitness, registration_errors(e.pose, T)[1] if e.accepted else np.nan, e.mode))
+    placed = [(f, te, mode) for ok, f, te, mode in out if ok]
     if power == 0.0:
         assert not placed
         return
-    assert len(placed) >= 3 and all(te < 0.05 for _, te in placed)
-    assert min(f for f, _ in placed) < 0.45  # the plain share of a placed frame below the floor
+    assert len(placed) >= 3 and all(te < 0.05 for _, te, _ in placed)
+    below = {mode for f, _, mode in placed if f < 0.45}  # placed with a plain share below the floor: by which gate
+    assert below >= {"global", "tracking"}
