@@ -47,7 +47,9 @@ def compare(before: Path, after: Path) -> None:
         A, B = ([json.loads(line) for line in open(p)] for p in (f, g))
 
         def stats(R: list[dict]) -> tuple:
-            first = next(i for i, r in enumerate(R) if r["status"] == "tracking")
+            first = next((i for i, r in enumerate(R) if r["status"] == "tracking"), None)
+            if first is None:  # never placed (or an empty trace)
+                return 0, len(R), 0, "- / - / -"
             te = np.array([r["te"] for r in R[first:] if r["status"] == "tracking"])
             return len(te), len(R) - first, int((te > 0.3).sum()), "%.2f / %.2f / %.2f" % tuple(
                 100 * np.array([np.median(te), np.percentile(te, 95), te.max()]))
